@@ -54,7 +54,7 @@ def bench_c(threads: int, batch: int, frames: int, repeats: int):
     return {"backend": "c-rollout", "threads": threads, "batch": batch, "steps": batch * nstep, "seconds": best, "steps_per_s": batch * nstep / best}
 
 
-def bench_mjx(batches, frames: int, repeats: int, iterations: int, max_seconds: float = float("inf")):
+def bench_mjx(batches, frames: int, repeats: int, iterations: int, max_seconds: float = float("inf"), solver: str = "newton"):
     import jax
     import jax.numpy as jnp
     import mujoco
@@ -62,7 +62,7 @@ def bench_mjx(batches, frames: int, repeats: int, iterations: int, max_seconds: 
 
     from cpgjax.marionette import env as menv
 
-    env = menv.make(menv.EnvConfig(iterations=iterations, ls_iterations=iterations))
+    env = menv.make(menv.EnvConfig(iterations=iterations, ls_iterations=iterations, solver=solver))
     m = env.mj_model
     d0 = menv.mj_reset_to(env, np.asarray(env.commands(np.array([0.06, 0.15]))))
     data0 = mjx.put_data(m, d0)
@@ -100,7 +100,7 @@ def bench_mjx(batches, frames: int, repeats: int, iterations: int, max_seconds: 
             best = min(best, time.perf_counter() - t)
         finite = bool(np.isfinite(np.asarray(uv)).all())
         steps = b * frames * env.substeps
-        out.append({"backend": "mjx", "device": str(jax.devices()[0]), "batch": b, "steps": steps, "seconds": best, "steps_per_s": steps / best, "compile_s": compile_s, "finite": finite, "iterations": iterations, "dtype": "float32", "contacts": "off"})
+        out.append({"backend": "mjx", "device": str(jax.devices()[0]), "batch": b, "steps": steps, "seconds": best, "steps_per_s": steps / best, "compile_s": compile_s, "finite": finite, "solver": solver, "iterations": iterations, "dtype": "float32", "contacts": "off"})
         print(json.dumps(out[-1]), flush=True)
     return out
 
@@ -135,6 +135,8 @@ def main(argv=None):
     ap.add_argument("--threads", type=int, default=2, help="threads for mujoco.rollout")
     ap.add_argument("--c-batch", type=int, default=64, help="puppets in the C rollout")
     ap.add_argument("--iterations", type=int, default=4, help="MJX solver (and line-search) iterations")
+    ap.add_argument("--solvers", default="newton", help="MJX settings to time, comma-separated SOLVER[:ITERATIONS] "
+                    "(e.g. newton:4,cg:2; ITERATIONS defaults to --iterations)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--max-seconds", type=float, default=float("inf"), help="start no new MJX batch after this many seconds")
     a = ap.parse_args(argv)
@@ -143,7 +145,11 @@ def main(argv=None):
     if a.backend in ("detect", "all"):
         print(json.dumps(bench_detect(200)), flush=True)
     if a.backend in ("mjx", "all"):
-        bench_mjx([int(x) for x in a.batches.split(",")], a.frames, a.repeats, a.iterations, a.max_seconds)
+        t0 = time.perf_counter()
+        for spec in a.solvers.split(","):
+            solver, _, its = spec.partition(":")
+            left = a.max_seconds - (time.perf_counter() - t0)
+            bench_mjx([int(x) for x in a.batches.split(",")], a.frames, a.repeats, int(its or a.iterations), left, solver)
     return 0
 
 

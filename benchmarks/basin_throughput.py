@@ -7,7 +7,7 @@ Run from the repository root (the package need not be installed):
 
 Per width it times, in the same run: the plain ``jit(vmap(scan))`` rollout
 (baseline), the reference sweep, the fused pure-JAX sweep (on every local
-device and on one; on CPU also with jnp.tanh instead of its rational tanh), the Pallas kernel (GPU: tf32x3 and IEEE fp32 GEMMs, with
+device and on one; on CPU also with jnp.tanh instead of its rational tanh), the Pallas kernel (GPU: its tanh forms, GEMM splittings and shapes, with
 their error against the fp32 reference), a plain NumPy rollout and pydmps'
 rhythmic DMP (skipped, with a note, when pydmps is absent). On CPU it makes
 one JAX device per core first (XLA_FLAGS, before JAX starts), so the sharded
@@ -30,6 +30,7 @@ ap.add_argument("--steps", type=int, default=200, help="CPG steps per start per 
 ap.add_argument("--sweep", type=int, default=0, metavar="N", help="also run an N x N, 5-period basin sweep (width 64)")
 ap.add_argument("--peak-gflops", type=float, default=None, help="override the device's fp32 peak (GFLOP/s)")
 ap.add_argument("--cpu-devices", type=int, default=None, help="JAX CPU devices (default: one per available core)")
+ap.add_argument("--with-highest", action="store_true", help="GPU: also time the kernel with IEEE fp32 (CUDA-core) GEMMs")
 ap.add_argument("--json", default=None, help="also write the figures to this JSON file")
 args = ap.parse_args()
 
@@ -216,22 +217,42 @@ for width in args.widths:
         res[key] = row(f"fused sweep ({how}{', jnp.tanh' if opts else ''})", timed(lambda: r(*a, q0)), N, S, fl,
                        f"max|dq| vs reference {err:.1e}, {100 * frac:.2f} % within 1e-3")
     if GPU:
-        # Kernel shapes: (precision, starts per program, warps); None: the kernel's default block.
-        configs = [("tf32x3", None, 4), ("highest", None, 4)]
-        if width <= 64:
-            configs += [("tf32x3", 64, 4), ("tf32x3", 128, 8), ("tf32x3", 256, 8)]
-        for prec, blk, warps in configs:
-            key = f"pallas_{prec}" + ("" if blk is None else f"_b{blk}_w{warps}")
-            opts = (("precision", prec), ("num_warps", warps)) + (() if blk is None else (("block", blk),))
+        # Kernel variants: (precision, starts per program or None for the default, warps, tanh).
+        # First the tanh forms and GEMM splittings at the default shape, then other shapes
+        # for the fastest float32-accurate one ("tf32" is one TF32 pass: a speed bound only).
+        def kernel(prec, blk, warps, tanh):
+            key = f"pallas_{prec}_{tanh}" + ("" if blk is None else f"_b{blk}_w{warps}")
+            opts = (("precision", prec), ("num_warps", warps), ("tanh", tanh)) + (() if blk is None else (("block", blk),))
             try:
                 r = engine._runner("pallas", cpg.vector_field, "euler", plan, devs[:1], opts)
                 err, frac = agree(r(*a, q0)[0])
-                res[key] = row(f"Pallas kernel ({prec}, block {blk or 'default'}, {warps} warps)", timed(lambda: r(*a, q0)), N, S, fl,
-                               f"max|dq| vs reference {err:.1e}, {100 * frac:.2f} % within 1e-3")
-                res[key].update(max_abs_err=err, within_1e3=frac)
+                res[key] = row(f"Pallas ({prec}, {tanh}, block {blk or 'default'}, {warps} warps)", timed(lambda: r(*a, q0)),
+                               N, S, fl, f"max|dq| vs reference {err:.1e}, {100 * frac:.2f} % within 1e-3")
+                res[key].update(max_abs_err=err, within_1e3=frac, options=dict(opts))
             except Exception as e:  # report and go on: the other figures still count
                 say(f"  Pallas kernel ({key}) FAILED: {type(e).__name__}: {str(e).splitlines()[0][:300]}")
                 res[key] = {"error": f"{type(e).__name__}: {str(e)[:2000]}"}
+            return res[key]
+
+        configs = [("tf32x3", None, 4, t) for t in ("libdevice", "exp", "rational")]
+        configs += [("tf32x3split", None, 4, "exp"), ("tf32", None, 4, "exp")]
+        if args.with_highest:
+            configs.append(("highest", None, 4, "libdevice"))
+        for c in configs:
+            kernel(*c)
+        # float32-accurate: every start within 1e-3 of the fp32 reference after one period
+        ok = [v for k, v in res.items() if k.startswith("pallas_") and "error" not in v and v["within_1e3"] == 1.0
+              and v["options"]["precision"] != "tf32"]
+        if ok:
+            best = max(ok, key=lambda v: v["steps_per_s"])["options"]
+            shapes = [(64, 4), (128, 8), (256, 8)] if width <= 64 else [(32, 4), (64, 8)]
+            for blk, warps in shapes:
+                kernel(best["precision"], blk, warps, best["tanh"])
+            ok = [v for k, v in res.items() if k.startswith("pallas_") and "error" not in v and v["within_1e3"] == 1.0
+                  and v["options"]["precision"] != "tf32"]
+            res["pallas_best"] = max(ok, key=lambda v: v["steps_per_s"])
+            say(f"  fastest float32-accurate kernel: {res['pallas_best']['options']} "
+                f"{res['pallas_best']['steps_per_s'] / 1e9:.2f} G steps/s")
     nn, ns = 4096, max(5, S // 10)
     qn = np.asarray(q0[:nn])
     t = time.perf_counter()
@@ -250,8 +271,9 @@ if args.sweep:
     starts = basin.grid_starts(m, args.sweep)
     # If the kernel failed above, sweep with the pure-JAX fused path rather than fail again.
     w64 = OUT["widths"].get(64, {})
-    be = "xla" if GPU and "error" in w64.get("pallas_tf32x3", {}) else "auto"
-    res = basin.sweep(m, starts, progress=True, backend=be)
+    best = w64.get("pallas_best")
+    be, opts = ("pallas", best["options"]) if GPU and best else ("xla" if GPU else "auto", None)
+    res = basin.sweep(m, starts, progress=True, backend=be, options=opts)
     peak_mem = None
     try:
         peak_mem = DEV.memory_stats().get("peak_bytes_in_use")
@@ -259,7 +281,7 @@ if args.sweep:
         pass
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     OUT["sweep"] = {"grid": args.sweep, "starts": len(starts), "steps_per_start": res.steps_per_start,
-                    "seconds": res.seconds, "backend": res.backend, "devices": res.devices,
+                    "seconds": res.seconds, "backend": res.backend, "options": opts, "devices": res.devices,
                     "steps_per_s": len(starts) * res.steps_per_start / res.seconds,
                     "device_peak_bytes": peak_mem, "host_peak_rss_bytes": rss}
     say(f"sweep {args.sweep}^2 x {res.steps_per_start} steps: {res.seconds:.1f} s "

@@ -135,8 +135,8 @@ def sweep(model, starts, *, duration: float | None = None, dt: float | None = No
     ``field(params, q) -> dq/dt`` replaces the CPG's vector field (``params``
     defaults to ``model.params``); ``devices`` defaults to every local device;
     ``chunk`` is the number of starts in flight at once (all devices together);
-    ``options`` go to the fused backend (xla: ``tile``; pallas: ``block``,
-    ``precision`` = "tf32x3" | "highest", ``num_warps``).
+    ``options`` go to the fused backend (xla: ``tile``; pallas: ``block``, ``tanh``,
+    ``precision`` = "tf32x3" | "tf32x3split" | "highest" | "tf32", ``num_warps``).
     """
     t0 = time.perf_counter()
     starts = np.asarray(starts)

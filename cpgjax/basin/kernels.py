@@ -15,7 +15,17 @@ Precision of the hidden GEMMs (``precision``):
 - ``"highest"``: IEEE float32 FMAs (CUDA cores on GPU); interpret mode always
   uses this, since the CPU has no TF32.
 
-Everything else (tanh, the base step, the checkpoint distances) is float32.
+- ``"tf32x3split"``: the same three TF32 products, written out: the weights
+  are split into TF32 high and low parts once per sweep (not per step) and the
+  activations by a round-and-mask in the kernel;
+- ``"tf32"``: one TF32 product (about 1e-3 relative error; a speed bound, not
+  float32 accuracy).
+
+``tanh``: ``"libdevice"`` (``jnp.tanh``), ``"rational"`` (``fused.tanh_f32``,
+multiply-adds and one division) or ``"exp"`` (1 - 2/(exp(2x) + 1), one exp and
+one division; absolute error a few float32 ulps of 1).
+
+Everything else (the base step, the checkpoint distances) is float32.
 Off GPU the kernel runs in Pallas interpret mode: a correctness check, not a
 fast path (the CPU path is ``fused.xla_chunk``).
 """
@@ -69,18 +79,39 @@ def _pow2(n: int) -> int:
     return 1 << max(0, (int(n) - 1).bit_length())
 
 
+PRECISIONS = ("tf32x3", "tf32x3split", "highest", "tf32")
+
+
 def _dot_precision(name: str, interpret: bool):
+    if name not in PRECISIONS:
+        raise ValueError(f"unknown kernel precision {name!r}; use one of {', '.join(PRECISIONS)}")
     if interpret or name == "highest":
         return lax.Precision.HIGHEST
     if name == "tf32x3":
         return lax.DotAlgorithmPreset.TF32_TF32_F32_X3
-    if name == "tf32":
-        return lax.DotAlgorithmPreset.TF32_TF32_F32
-    raise ValueError(f"unknown kernel precision {name!r}; use tf32x3, highest or tf32")
+    return lax.DotAlgorithmPreset.TF32_TF32_F32  # tf32, and each product of tf32x3split
 
 
-def _pack(params, dt, poly, tol):
-    """Kernel operands: padded, transposed where rows are read one by one."""
+def _tf32_hi(x):
+    """x rounded to TF32 (10 mantissa bits, to nearest): the low 13 bits cleared."""
+    bits = lax.bitcast_convert_type(x, jnp.int32)
+    return lax.bitcast_convert_type((bits + 0x1000) & ~0x1FFF, jnp.float32)
+
+
+def _tanh_exp(x):
+    x = jnp.clip(x, -fused.TANH_CLAMP, fused.TANH_CLAMP)
+    return 1.0 - 2.0 / (jnp.exp(2.0 * x) + 1.0)
+
+
+TANHS = {"libdevice": jnp.tanh, "rational": fused.tanh_f32, "exp": _tanh_exp}
+
+
+def _pack(params, dt, poly, tol, split=False):
+    """Kernel operands: padded, transposed where rows are read one by one.
+
+    ``split``: each hidden kernel W goes in as two operands, its TF32 high part
+    and the rest (W - hi), for ``tf32x3split``.
+    """
     fw = fused.fold(params, dt)
     d = params.center.shape[0]
     dp = max(2, _pow2(d))
@@ -90,7 +121,8 @@ def _pack(params, dt, poly, tol):
 
     def net(layers):
         (w0, b0), *hidden, (wl, bl) = layers
-        return [rows(w0), b0] + [a for w, b in hidden for a in (w, b)] + [rows(wl.T)], bl
+        hid = [a for w, b in hidden for a in ((_tf32_hi(w), w - _tf32_hi(w), b) if split else (w, b))]
+        return [rows(w0), b0] + hid + [rows(wl.T)], bl
 
     n1, bl1 = net(fw.f1)
     n2, bl2 = net(fw.f2)
@@ -108,9 +140,10 @@ def _pack(params, dt, poly, tol):
     return n1, n2, scal, geo, d, dp, mp
 
 
-def _kernel(d, depth1, depth2, mp, method, plan, precision, base_fn, n_base, *refs):
-    n1 = 3 + 2 * (depth1 - 1)
-    n2 = 3 + 2 * (depth2 - 1)
+def _kernel(d, depth1, depth2, mp, method, plan, precision, split, act, base_fn, n_base, *refs):
+    per = 3 if split else 2  # operands per hidden layer
+    n1 = 3 + per * (depth1 - 1)
+    n2 = 3 + per * (depth2 - 1)
     q_ref = refs[0]
     r1 = refs[1 : 1 + n1]
     r2 = refs[1 + n1 : 1 + n1 + n2]
@@ -119,7 +152,7 @@ def _kernel(d, depth1, depth2, mp, method, plan, precision, base_fn, n_base, *re
     def load_net(r, depth):
         w0 = [r[0][j, :] for j in range(d)]
         b0 = r[1][...]
-        hidden = [(r[2 + 2 * i][...], r[3 + 2 * i][...]) for i in range(depth - 1)]
+        hidden = [tuple(r[2 + per * i + k][...] for k in range(per)) for i in range(depth - 1)]
         wl = [r[-1][j, :] for j in range(d)]
         return w0, b0, hidden, wl
 
@@ -129,14 +162,24 @@ def _kernel(d, depth1, depth2, mp, method, plan, precision, base_fn, n_base, *re
     bl2 = [scal_ref[3 + d + j] for j in range(d)]
     base_scal = [scal_ref[3 + 2 * d + i] for i in range(n_base)]
 
+    def matmul(h, ws):
+        if not split:
+            return jnp.dot(h, ws[0], precision=precision, preferred_element_type=jnp.float32)
+        hi_w, lo_w = ws
+        hi = _tf32_hi(h)
+        lo = h - hi
+        dot = functools.partial(jnp.dot, precision=precision, preferred_element_type=jnp.float32)
+        return dot(hi, hi_w) + (dot(hi, lo_w) + dot(lo, hi_w))
+
     def apply(net, bl, xs):
         w0, b0, hidden, wl = net
         h = b0[None, :]
         for j in range(d):
             h = h + xs[j][:, None] * w0[j][None, :]
-        h = jnp.tanh(h)
-        for w, b in hidden:
-            h = jnp.tanh(jnp.dot(h, w, precision=precision, preferred_element_type=jnp.float32) + b[None, :])
+        h = act(h)
+        for layer in hidden:
+            b = layer[-1]
+            h = act(matmul(h, layer[:-1]) + b[None, :])
         return [jnp.sum(h * wl[j][None, :], axis=1) + bl[j] for j in range(d)]
 
     def increment(qs):
@@ -188,7 +231,7 @@ def _kernel(d, depth1, depth2, mp, method, plan, precision, base_fn, n_base, *re
 
 
 def chunk_fn(method: str, plan, block: int | None = None, precision: str | None = None, num_warps: int = 4,
-             interpret: bool | None = None, platform: str | None = None):
+             interpret: bool | None = None, platform: str | None = None, tanh: str = "libdevice"):
     """(params, poly, tol, dt, q0 [B, D]) -> (q [B, D], far [B]) by one pallas_call.
 
     ``platform`` overrides the default device's platform (to lower for GPU elsewhere).
@@ -200,7 +243,10 @@ def chunk_fn(method: str, plan, block: int | None = None, precision: str | None 
         on_gpu = (platform or jax.devices()[0].platform) == "gpu"
         interp = (not on_gpu) if interpret is None else interpret
         prec = _dot_precision(precision or "tf32x3", interp)
-        n1, n2, scal, geo, d, dp, mp = _pack(params, dt, poly, tol)
+        if tanh not in TANHS:
+            raise ValueError(f"unknown kernel tanh {tanh!r}; use one of {', '.join(TANHS)}")
+        split = precision == "tf32x3split"
+        n1, n2, scal, geo, d, dp, mp = _pack(params, dt, poly, tol, split)
         b = q0.shape[0]
         width = max(w.shape[-1] for w in jax.tree_util.tree_leaves((params.forward, params.backward)))
         blk = min(block or (128 if width <= 64 else 64), max(16, _pow2(b)))
@@ -217,7 +263,7 @@ def chunk_fn(method: str, plan, block: int | None = None, precision: str | None 
         out_specs = [pl.BlockSpec((dp, blk), lambda i: (0, i)), pl.BlockSpec((blk,), lambda i: (i,))]
         base_fn, flat = BASES[params.base.name]
         kern = functools.partial(_kernel, d, len(mlp.layers(params.forward)) - 1, len(mlp.layers(params.backward)) - 1,
-                                 mp, method, plan, prec, base_fn, len(flat(params.base_params)))
+                                 mp, method, plan, prec, split, TANHS[tanh], base_fn, len(flat(params.base_params)))
         kwargs = {}
         if on_gpu and not interp:
             from jax.experimental.pallas import triton as pltriton

@@ -35,6 +35,7 @@ class EnvConfig(NamedTuple):
     servo_speed: float = 0.10  # m/s, spool slew limit
     iterations: int = 4  # constraint solver iterations (MJX and C alike)
     ls_iterations: int = 4  # line-search iterations
+    solver: str = "newton"  # constraint solver, "newton" or "cg" (MJX and C alike)
     hold: float = 0.02  # m reeled on servos that an experiment does not move
     # Range of the active servos (m reeled), for random starts and babbling.
     # The left elbow string stops at 0.13 m: beyond it the arm passes 90 deg of
@@ -69,16 +70,22 @@ class Env(NamedTuple):
     commands: Callable  # active values (k,) -> full command (8,)
 
 
+SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
+
+
 def mj_model(config: EnvConfig | None = None, path=None) -> mujoco.MjModel:
     """The plain MuJoCo model with the env's solver options applied."""
     config = default_config() if config is None else config
     m = puppet.load(path, marker_rgb=config.marker_rgb, marker_rgb_right=config.marker_rgb_right, markers=config.markers)
     m.opt.iterations = int(config.iterations)
     m.opt.ls_iterations = int(config.ls_iterations)
+    m.opt.solver = SOLVERS[config.solver]
     return m
 
 
 def _check(config: EnvConfig, m: mujoco.MjModel, name: str = "the puppet model") -> int:
+    if config.solver not in SOLVERS:
+        raise InputError(f"solver {config.solver!r} is not one MJX runs: use {' or '.join(SOLVERS)}")
     n = round(config.control_dt / m.opt.timestep)
     if n < 1 or abs(n * m.opt.timestep - config.control_dt) > 1e-9:
         raise InputError(f"control_dt {config.control_dt} s is not a whole number of {m.opt.timestep} s physics steps: pick a multiple")
