@@ -268,31 +268,26 @@ def closed_loop_loss(pr: _Problem, cfg: FitConfig, poly, mp, x0, i_on):
     return l_disp + cfg.refine_anchor * l_on
 
 
-def refine(key, pr: _Problem, cfg: FitConfig, maps, learned: np.ndarray):
-    """Closed-loop refinement of both maps: Adam on closed_loop_loss + refine_weight * tube_loss.
+REFINE_VERTICES = 256  # the refinement's distance polyline, padded to a fixed size (one compilation per fit)
 
-    Distances are to ``learned`` [n, D], the open-loop fit's limit cycle in normalised units (what
-    the report's recovery measures), so the rollout term asks only for attraction and the cycle's
-    shape and period stay with the tube-flow term. Each step draws refine_batch fresh displaced
-    starts and a quarter as many on the cycle (the phase anchor). Returns (maps, mean [closed-loop,
-    tube-flow] loss over the first and last 10 % of the steps)."""
-    from cpgjax.basin.reference import coarse_polyline
 
-    poly = coarse_polyline(np.asarray(learned, np.float64), 0.001 * pr.size)
+def refine_program(pr: _Problem, cfg: FitConfig, maps):
+    """The refinement loop, compiled: (maps, key, poly) -> (maps, [first, last] mean losses).
+
+    ``maps`` gives only the structure; ``poly`` is a Polyline of REFINE_VERTICES vertices."""
     n = cfg.refine_steps
     sched = optax.warmup_cosine_decay_schedule(0.0, cfg.refine_lr, max(1, n // 10), n, cfg.refine_lr * 0.1)
     tx = optax.chain(optax.clip_by_global_norm(1.0), optax.adam(sched))
 
-    def loss_fn(m, k):
-        k_x, k_t, k_on = jax.random.split(k, 3)
-        x0 = displaced(k_x, pr.tb, cfg.refine_batch, cfg.refine_lo * pr.size, cfg.refine_hi * pr.size)
-        i_on = jax.random.randint(k_on, (cfg.refine_batch // 4,), 0, pr.tb.c.shape[0])
-        lc = closed_loop_loss(pr, cfg, poly, m, x0, i_on)
-        lt = tube_loss(pr, cfg, m, sample(k_t, pr.tb, cfg.batch, cfg, pr.base_radius))
-        return lc + cfg.refine_weight * lt, jnp.stack([lc, lt])
+    def run(mp, key, poly):
+        def loss_fn(m, k):
+            k_x, k_t, k_on = jax.random.split(k, 3)
+            x0 = displaced(k_x, pr.tb, cfg.refine_batch, cfg.refine_lo * pr.size, cfg.refine_hi * pr.size)
+            i_on = jax.random.randint(k_on, (cfg.refine_batch // 4,), 0, pr.tb.c.shape[0])
+            lc = closed_loop_loss(pr, cfg, poly, m, x0, i_on)
+            lt = tube_loss(pr, cfg, m, sample(k_t, pr.tb, cfg.batch, cfg, pr.base_radius))
+            return lc + cfg.refine_weight * lt, jnp.stack([lc, lt])
 
-    @jax.jit
-    def run(mp, key):
         def body(carry, k):
             mp, st = carry
             (_, lc), g = jax.value_and_grad(loss_fn, has_aux=True)(mp, k)
@@ -303,7 +298,31 @@ def refine(key, pr: _Problem, cfg: FitConfig, maps, learned: np.ndarray):
         k10 = max(1, n // 10)
         return mp, jnp.mean(lcs[:k10], 0), jnp.mean(lcs[-k10:], 0)
 
-    mp, first, last = run(maps, key)
+    from cpgjax.basin.reference import Polyline
+
+    d = pr.tb.c.shape[1]
+    f32 = lambda *shape: jax.ShapeDtypeStruct(shape, jnp.float32)  # noqa: E731
+    poly = Polyline(a=f32(REFINE_VERTICES, d), ab=f32(REFINE_VERTICES, d), inv_len2=f32(REFINE_VERTICES),
+                    phase=f32(REFINE_VERTICES))
+    abstract = jax.tree_util.tree_map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype), maps)
+    return jax.jit(run).lower(abstract, jax.ShapeDtypeStruct((2,), jnp.uint32), poly).compile()
+
+
+def refine(key, pr: _Problem, cfg: FitConfig, maps, learned: np.ndarray, program=None):
+    """Closed-loop refinement of both maps: Adam on closed_loop_loss + refine_weight * tube_loss.
+
+    Distances are to ``learned`` [n, D], the open-loop fit's limit cycle in normalised units (what
+    the report's recovery measures), so the rollout term asks only for attraction and the cycle's
+    shape and period stay with the tube-flow term. Each step draws refine_batch fresh displaced
+    starts and a quarter as many on the cycle (the phase anchor). ``program``: ``refine_program``'s
+    result, if compiled ahead. Returns (maps, mean [closed-loop, tube-flow] loss over the first and
+    last 10 % of the steps)."""
+    from cpgjax.basin.reference import coarse_polyline
+
+    poly = coarse_polyline(np.asarray(learned, np.float64), 0.001 * pr.size, max_points=REFINE_VERTICES,
+                           pad_to=REFINE_VERTICES)
+    program = refine_program(pr, cfg, maps) if program is None else program
+    mp, first, last = program(maps, jnp.asarray(key, jnp.uint32), poly)
     return mp, (first.tolist(), last.tolist())
 
 
@@ -338,7 +357,11 @@ def fit_cycle(cycle_fit: demonstration.CycleFit, rate: float, *, config: FitConf
     contraction = 2 * np.pi / t_base  # extra B coordinates contract at the base's angular rate
     pr = _problem(band, osc, base_params, cfg, dt_base, contraction)
     key = jax.random.PRNGKey(seed)
+    # What follows training (period, recovery check, refinement) compiles for the maps' shapes
+    # only: compile it on another thread while the maps train (hides ~7 s on 2 cores).
+    ahead = _Ahead(pr, cfg, c, band, base_params, osc, dt_base, contraction)
     maps, loss = train(key, pr, cfg)
+    ahead.join()
     if not np.isfinite(loss):
         raise InputError(f"{name}: training diverged (loss {loss}); try another --seed or a smaller learning rate")
     params = CPGParams(
@@ -355,11 +378,11 @@ def fit_cycle(cycle_fit: demonstration.CycleFit, rate: float, *, config: FitConf
                             meta=meta), name)
     meta["info"]["refine"] = None
     if cfg.refine_steps > 0:
-        model = _refined(model, pr, cfg, maps, jax.random.fold_in(key, 1), name)
+        model = _refined(model, pr, cfg, maps, jax.random.fold_in(key, 1), name, ahead.program)
     return FitResult(model=model, cycle_fit=cycle_fit, loss=loss, seconds=time.perf_counter() - t0)
 
 
-def _refined(model: Model, pr: _Problem, cfg: FitConfig, maps, key, name: str) -> Model:
+def _refined(model: Model, pr: _Problem, cfg: FitConfig, maps, key, name: str, program=None) -> Model:
     """Refine on the closed loop only where the open-loop fit leaves displaced starts behind, and
     keep the refined maps only if more of the same check's starts then recover."""
     k_check, k_refine = jax.random.split(key)
@@ -367,7 +390,7 @@ def _refined(model: Model, pr: _Problem, cfg: FitConfig, maps, key, name: str) -
     if before == 1.0:
         return model
     t0 = time.perf_counter()
-    maps, (first, last) = refine(k_refine, pr, cfg, maps, learned)
+    maps, (first, last) = refine(k_refine, pr, cfg, maps, learned, program)
     info = {"recovered_before": before, "recovered_after": None, "kept": False,
             "loss_first": first, "loss_last": last}
     candidate = None
@@ -384,6 +407,43 @@ def _refined(model: Model, pr: _Problem, cfg: FitConfig, maps, key, name: str) -
     info["seconds"] = time.perf_counter() - t0
     model.meta["info"]["refine"] = info
     return model
+
+
+class _Ahead:
+    """Compiles, on a background thread, what the fit runs after training, for a stand-in CPG
+    with the fitted one's structure (untrained maps): the period's rollout, the recovery check's
+    sweep and the refinement loop. An optimisation only: whatever fails here compiles later."""
+
+    def __init__(self, pr: _Problem, cfg: FitConfig, c, band, base_params, osc, dt_base, contraction):
+        import threading
+
+        d = pr.tb.c.shape[1]
+        k1, k2 = jax.random.split(jax.random.PRNGKey(0))
+        self.maps = {"forward": mlp.init(k1, d, d, cfg.width), "backward": mlp.init(k2, d, d, cfg.width)}
+        params = CPGParams(forward=self.maps["forward"], backward=self.maps["backward"], base_params=base_params,
+                           omega=jnp.float32(1.0), dt_base=jnp.float32(dt_base), contraction=jnp.float32(contraction),
+                           center=jnp.zeros(d, jnp.float32), scale=jnp.ones(d, jnp.float32), base=osc)
+        self.stand_in = Model(params=params, cycle=c, margins={"phase": band.phase, "inner": band.inner,
+                                                               "outer": band.outer}, meta={})
+        self.pr, self.cfg, self.program = pr, cfg, None
+        self._thread = threading.Thread(target=self._run, name="cpgjax-fit-compile", daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        from cpgjax import report
+        from cpgjax.basin import engine, reference
+
+        try:
+            reference.warm_up(self.stand_in.params, self.stand_in.dim)
+            if self.cfg.refine_steps > 0:
+                m = report.normalised(self.stand_in)
+                engine.warm_up(m, self.cfg.refine_check, **report.RECOVERY_SWEEP, duration=3 * m.period)
+                self.program = refine_program(self.pr, self.cfg, self.maps)
+        except Exception:  # noqa: BLE001 - compiled again where it is needed
+            pass
+
+    def join(self):
+        self._thread.join()
 
 
 def _rescaled(model: Model, name: str) -> Model:

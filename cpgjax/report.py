@@ -54,13 +54,14 @@ def orbital_error(model: Model, learned: np.ndarray) -> dict:
 
 def displaced_starts(model: Model, n: int, key, lo: float = 0.02, hi: float = 0.05) -> np.ndarray:
     """Starts on the demo cycle moved lo..hi x size along a normal (random phase, side, direction)."""
-    k1, k2, k3 = jax.random.split(key, 3)
-    phase = np.asarray(jax.random.uniform(k1, (n,), maxval=2 * np.pi), float)
-    mag = np.asarray(jax.random.uniform(k2, (n,), minval=lo, maxval=hi), float) * cyc.size(model.cycle)
+    # NumPy draws seeded by the key: three tiny jax.random draws would cost a second of compiles.
+    rng = np.random.default_rng(np.asarray(jax.random.key_data(key), np.uint32).ravel().tolist())
+    phase = rng.uniform(0.0, 2 * np.pi, n)
+    mag = rng.uniform(lo, hi, n) * cyc.size(model.cycle)
     c = cyc.evaluate(model.cycle, phase)
     t = cyc.evaluate(model.cycle, phase, 1)
     t = t / np.linalg.norm(t, axis=1, keepdims=True)
-    r = np.asarray(jax.random.normal(k3, t.shape), float)
+    r = rng.standard_normal(t.shape)
     if model.dim == 2:  # both sides of a planar cycle, half each
         r = np.stack([-t[:, 1], t[:, 0]], 1) * np.where(np.arange(n) % 2 == 0, 1.0, -1.0)[:, None]
     r = r - np.sum(r * t, 1, keepdims=True) * t
@@ -68,10 +69,13 @@ def displaced_starts(model: Model, n: int, key, lo: float = 0.02, hi: float = 0.
     return c + mag[:, None] * r
 
 
+RECOVERY_SWEEP = {"method": "rk4", "tol": 0.01}  # the recovery sweep's settings (with 3 periods)
+
+
 def recovery(model_n: Model, n: int, key) -> dict:
     """The recovery block for a normalised model: ``n`` displaced starts, 3 periods, 1 % of size."""
     disp = displaced_starts(model_n, n, key)
-    rec = basin.sweep(model_n, disp, duration=3 * model_n.period, method="rk4", tol=0.01)
+    rec = basin.sweep(model_n, disp, duration=3 * model_n.period, **RECOVERY_SWEEP)
     t = np.asarray(rec.time_to_converge, float) / model_n.period
     return {"starts": int(len(disp)), "displacement": [0.02, 0.05],
             "recovered_fraction": float(np.mean(rec.converged)),

@@ -112,3 +112,33 @@ def test_bad_input_raises_one_line():
         basin.grid_starts(circle_model(dim=3), 8)
     with pytest.raises(InputError):
         basin.grid_starts(m, 8, box=(1, 0, 0, 1))
+
+
+def test_padded_polyline_gives_the_same_distances():
+    m = circle_model(width=16)
+    ref = ref_mod.reference_cycle(m)
+    a = ref_mod.coarse_polyline(ref, 0.05, max_points=64)
+    b = ref_mod.coarse_polyline(ref, 0.05, max_points=64, pad_to=256)
+    assert a.a.shape[0] < 256 == b.a.shape[0]
+    q = jnp.asarray(np.random.default_rng(0).normal(size=(64, 2)), jnp.float32)
+    da, pa = jax.vmap(ref_mod.nearest, in_axes=(None, 0))(a, q)
+    db, pb = jax.vmap(ref_mod.nearest, in_axes=(None, 0))(b, q)
+    np.testing.assert_array_equal(np.asarray(da), np.asarray(db))
+    np.testing.assert_array_equal(np.asarray(pa), np.asarray(pb))
+
+
+def test_warm_up_compiles_what_a_small_sweep_runs():
+    """After engine.warm_up on a stand-in of the same structure, the sweep adds no compilation."""
+    from cpgjax.basin import engine
+
+    m = circle_model(width=16, seed=1)
+    stand_in = circle_model(width=16, seed=2)  # other weights, same shapes
+    kw = dict(duration=0.6, method="rk4", tol=0.02)
+    engine.warm_up(stand_in, 50, **kw)
+    run = engine._setup(m, 50, kw["duration"], None, kw["tol"], "rk4", None, "auto", 0.5, None, None, None, None).run
+    before = run._cache_size()
+    assert before >= 1
+    basin.sweep(m, basin.box_starts(m, 50, key=0), **kw)
+    assert run._cache_size() == before
+    with pytest.raises(ValueError, match="at most"):
+        engine.warm_up(m, engine.SMALL_SWEEP + 1)

@@ -85,3 +85,35 @@ def test_closed_loop_refinement_recovers_displaced_starts():
     assert rep["period_error"] <= 0.01, rep["period_error"]
     off = fit.fit(demo, 100.0, name="Drums3", config=fit.default_config(refine_steps=0)).model
     assert off.meta["info"]["refine"] is None
+
+
+def test_compile_ahead_prepares_the_refinement_and_the_check():
+    """The background compile of a fit leaves a refinement program and the check's sweep compiled,
+    and the program refines the real maps (the stand-in only lends its shapes)."""
+    import jax
+
+    from cpgjax import demonstration, margins, oscillators
+    from cpgjax.basin import engine
+
+    cfg = fit.default_config(width=16, steps=50, refine_steps=3, refine_batch=8, batch=64, refine_check=20)
+    cf = demonstration.extract_cycle(shapes.make_demo("trefoil3d", seed=4), 100.0)
+    center, scale = fit.normalisation(cf.cycle.coef)
+    coef = cf.cycle.coef.copy()
+    coef[0] = 0.0
+    band = margins.build(coef / scale, n=cfg.n_phase)
+    osc = oscillators.get("hopf")
+    bp = osc.init()
+    t_base = osc.period(bp)
+    pr = fit._problem(band, osc, bp, cfg, t_base / 200, 2 * np.pi / t_base)
+    ahead = fit._Ahead(pr, cfg, cf.cycle, band, bp, osc, t_base / 200, 2 * np.pi / t_base)
+    ahead.join()
+    assert ahead.program is not None
+    m = report.normalised(ahead.stand_in)
+    st = engine._setup(m, cfg.refine_check, 3 * m.period, None, 0.01, "rk4", None, "auto", 0.5, None, None, None, None)
+    assert st.run._cache_size() >= 1
+    maps, _ = fit.train(jax.random.PRNGKey(0), pr, cfg)
+    learned = report.basin.reference_cycle(m)
+    out, (first, last) = fit.refine(jax.random.PRNGKey(1), pr, cfg, maps, learned, ahead.program)
+    assert np.all(np.isfinite(first + last))
+    changed = jax.tree_util.tree_map(lambda a, b: bool(np.any(np.asarray(a) != np.asarray(b))), out, maps)
+    assert all(jax.tree_util.tree_leaves(changed))

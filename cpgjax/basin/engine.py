@@ -117,10 +117,81 @@ def resolve_backend(backend: str, field, method: str) -> str:
     return fused.pick(backend, method)
 
 
+SMALL_SWEEP = 4096  # starts up to which a sweep is compile-bound: the fused CPU loop is not
+# unrolled and the polyline is padded to POLY_PAD vertices (one compilation for any cycle)
+POLY_PAD = 256
+
+
 def _default_chunk(backend: str, n_dev: int) -> int:
     platform = jax.devices()[0].platform
     per = (1 << 20) if platform == "gpu" else (1 << 14)
     return per * n_dev
+
+
+class _Setup(NamedTuple):
+    backend: str
+    run: Callable
+    plan: Plan
+    chunk: int
+    dt: float
+    tol_abs: float
+    n_dev: int
+    params: object
+
+
+def _setup(model, n, duration, dt, tol, method, chunk, backend, hold, field, params, devices, options) -> _Setup:
+    """What a sweep of n starts compiles and runs: checked options, plan, runner, chunk size."""
+    period = model.period
+    duration = 5.0 * period if duration is None else float(duration)
+    dt = period / 200.0 if dt is None else float(dt)
+    if not (np.isfinite(duration) and duration > 0):
+        raise InputError(f"duration must be > 0 seconds, got {duration}")
+    if not (np.isfinite(dt) and 0 < dt <= duration):
+        raise InputError(f"dt must be > 0 and at most the duration, got {dt}")
+    if not (np.isfinite(tol) and tol > 0):
+        raise InputError(f"tol must be > 0 (a fraction of the cycle size), got {tol}")
+    if method not in ("euler", "rk4"):
+        raise InputError(f"unknown integration method {method!r}; use 'euler' or 'rk4'")
+    if not (np.isfinite(hold) and hold > 0):
+        raise InputError(f"hold must be > 0 periods, got {hold}")
+    be = resolve_backend(backend, field, method)
+    fld = cpg.vector_field if field is None else field
+    prm = as_f32(model.params if params is None else params)
+    devs = tuple(jax.local_devices() if devices is None else devices)
+    n_dev = len(devs)
+    plan = make_plan(period, duration, dt, hold)
+    tol_abs = float(tol) * cyc.size(model.cycle)
+    opts = dict(options or {})
+    if be == "xla" and "unroll" not in opts and n <= SMALL_SWEEP:
+        opts["unroll"] = 1  # a small sweep is compile-bound: an unrolled loop body compiles ~2x slower
+    run = _runner(be, fld, method, plan, devs, tuple(sorted(opts.items())) if be != "reference" else ())
+    chunk = _default_chunk(be, n_dev) if chunk is None else int(chunk)
+    if chunk < 1:
+        raise InputError(f"chunk must be >= 1 start, got {chunk}")
+    # Every chunk has the same shape (padded), so one compilation serves the sweep;
+    # small sweeps use a smaller chunk instead of padding up to the default.
+    chunk = min(chunk, n + (-n) % n_dev)
+    chunk += (-chunk) % n_dev
+    return _Setup(be, run, plan, chunk, dt, tol_abs, n_dev, prm)
+
+
+def warm_up(model, n: int, **kw) -> None:
+    """Compile what ``sweep(model, starts [n, D], **kw)`` will run, on dummy inputs, without
+    the model's learned cycle (so it can run while the maps are still being trained: only
+    their shapes matter). Small sweeps only (n <= SMALL_SWEEP), whose polyline has a fixed
+    number of vertices."""
+    if n > SMALL_SWEEP:
+        raise ValueError(f"warm_up covers sweeps of at most {SMALL_SWEEP} starts, got {n}")
+    kw.pop("progress", None)
+    names = ("duration", "dt", "tol", "method", "chunk", "backend", "hold", "field", "params", "devices", "options")
+    defaults = dict(duration=None, dt=None, tol=0.01, method="euler", chunk=None, backend="auto", hold=0.5, field=None,
+                    params=None, devices=None, options=None)
+    defaults.update(kw)
+    st = _setup(model, n, *(defaults[k] for k in names))
+    ring = np.stack([np.cos(np.linspace(0, 2 * np.pi, 64, endpoint=False))] * model.dim, 1)
+    poly = ref_mod.coarse_polyline(ring, st.tol_abs, max_points=32, pad_to=POLY_PAD)
+    q0 = jnp.zeros((st.chunk, model.dim), jnp.float32)
+    jax.block_until_ready(st.run(st.params, poly, jnp.float32(st.tol_abs), jnp.float32(st.dt), q0))
 
 
 def sweep(model, starts, *, duration: float | None = None, dt: float | None = None, tol: float = 0.01,
@@ -144,39 +215,11 @@ def sweep(model, starts, *, duration: float | None = None, dt: float | None = No
         raise InputError(f"starts must be an [N, {model.dim}] array with N >= 1, got shape {starts.shape}")
     if not np.all(np.isfinite(starts)):
         raise InputError("starts contain NaN or inf; give finite initial states")
-    period = model.period
-    duration = 5.0 * period if duration is None else float(duration)
-    dt = period / 200.0 if dt is None else float(dt)
-    if not (np.isfinite(duration) and duration > 0):
-        raise InputError(f"duration must be > 0 seconds, got {duration}")
-    if not (np.isfinite(dt) and 0 < dt <= duration):
-        raise InputError(f"dt must be > 0 and at most the duration, got {dt}")
-    if not (np.isfinite(tol) and tol > 0):
-        raise InputError(f"tol must be > 0 (a fraction of the cycle size), got {tol}")
-    if method not in ("euler", "rk4"):
-        raise InputError(f"unknown integration method {method!r}; use 'euler' or 'rk4'")
-    if not (np.isfinite(hold) and hold > 0):
-        raise InputError(f"hold must be > 0 periods, got {hold}")
-    be = resolve_backend(backend, field, method)
-    fld = cpg.vector_field if field is None else field
-    prm = as_f32(model.params if params is None else params)
-    devs = tuple(jax.local_devices() if devices is None else devices)
-    n_dev = len(devs)
-
-    plan = make_plan(period, duration, dt, hold)
-    tol_abs = float(tol) * cyc.size(model.cycle)
-    ref = ref_mod.reference_cycle(model, field=field, params=params)
-    poly = ref_mod.coarse_polyline(ref, tol_abs)
-    run = _runner(be, fld, method, plan, devs, tuple(sorted((options or {}).items())) if be != "reference" else ())
-
     n = len(starts)
-    chunk = _default_chunk(be, n_dev) if chunk is None else int(chunk)
-    if chunk < 1:
-        raise InputError(f"chunk must be >= 1 start, got {chunk}")
-    # Every chunk has the same shape (padded), so one compilation serves the sweep;
-    # small sweeps use a smaller chunk instead of padding up to the default.
-    chunk = min(chunk, n + (-n) % n_dev)
-    chunk += (-chunk) % n_dev
+    st = _setup(model, n, duration, dt, tol, method, chunk, backend, hold, field, params, devices, options)
+    be, run, plan, chunk, dt, tol_abs, n_dev = st.backend, st.run, st.plan, st.chunk, st.dt, st.tol_abs, st.n_dev
+    ref = ref_mod.reference_cycle(model, field=field, params=params)
+    poly = ref_mod.coarse_polyline(ref, tol_abs, pad_to=POLY_PAD if n <= SMALL_SWEEP else None)
     q_out = np.empty((n, model.dim), np.float32)
     far = np.empty(n, np.int32)
     dist = np.empty(n, np.float32)
@@ -187,7 +230,7 @@ def sweep(model, starts, *, duration: float | None = None, dt: float | None = No
         from tqdm.auto import tqdm
 
         bar = tqdm(total=n, unit="start", unit_scale=True, desc="basin sweep", leave=False)
-    args = (prm, poly, jnp.float32(tol_abs), jnp.float32(dt))
+    args = (st.params, poly, jnp.float32(tol_abs), jnp.float32(dt))
     # Keep one chunk in flight while the previous one's results come back to the host.
     pending = None
     for c in range(n_chunks + 1):

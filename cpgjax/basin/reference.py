@@ -73,12 +73,18 @@ def reference_cycle(model, n: int = 512, *, periods: int = 6, field=None, params
     period = model.period
     dt = period / 200.0
     q0 = jnp.asarray(cyc.evaluate(model.cycle, 0.0), jnp.float32)
-    settle = _trajectory(field, p32, q0, 200 * periods, dt, "rk4")
-    if not np.all(np.isfinite(settle)):
+    # One compiled scan serves all three rollouts (settle, return, loop): each is a prefix
+    # or a continuation of the same fixed-length scan, so it compiles once per model shape.
+    n_settle = 200 * periods
+    length = max(n_settle + 300, n)
+    traj = _trajectory(field, p32, q0, length, dt, "rk4")
+    settle = traj[:n_settle]
+    if not np.all(np.isfinite(traj[: n_settle + 300])):
         raise InputError("the CPG's rollout from the demo cycle diverges (non-finite states); refit the model")
     q_set = settle[-1]
-    # First return to the settled point: the distance's minimum between 0.5 and 1.5 periods.
-    ret = _trajectory(field, p32, jnp.asarray(q_set, jnp.float32), 300, dt, "rk4")
+    # First return to the settled point: the distance's minimum between 0.5 and 1.5 periods
+    # (the 300 steps after q_set, i.e. the same rollout continued).
+    ret = traj[n_settle : n_settle + 300]
     d = np.linalg.norm(ret - q_set, axis=1)
     lo = 100
     i = lo + int(np.argmin(d[lo:299]))
@@ -87,7 +93,7 @@ def reference_cycle(model, n: int = 512, *, periods: int = 6, field=None, params
     den = d2[i - 1] - 2 * d2[i] + d2[i + 1]
     frac = 0.5 * (d2[i - 1] - d2[i + 1]) / den if den > 0 else 0.0
     t_ret = (i + 1 + float(np.clip(frac, -1, 1))) * dt
-    loop = _trajectory(field, p32, jnp.asarray(q_set, jnp.float32), n, t_ret / n, "rk4")
+    loop = _trajectory(field, p32, jnp.asarray(q_set, jnp.float32), length, t_ret / n, "rk4")[:n]
     loop = np.roll(loop, 1, axis=0)  # row 0 is q_set's successor after one loop, i.e. q_set again
     start = int(np.argmin(np.linalg.norm(loop - cyc.evaluate(model.cycle, 0.0), axis=1)))
     ref = np.roll(loop, -start, axis=0)
@@ -96,6 +102,14 @@ def reference_cycle(model, n: int = 512, *, periods: int = 6, field=None, params
     while len(_CACHE) > 8:
         _PERIOD.pop(_CACHE.popitem(last=False)[0], None)
     return ref
+
+
+def warm_up(params, dim: int, n: int = 512, periods: int = 6, field=None) -> None:
+    """Compile the rollout ``reference_cycle`` runs for CPG params of this structure (their
+    values do not matter), e.g. while the maps are still being trained."""
+    field = cpg.vector_field if field is None else field
+    length = max(200 * max(5, int(periods)) + 300, n)
+    jax.block_until_ready(_scan(field, as_f32(params), jnp.zeros((dim,), jnp.float32), length, jnp.float32(0.0), "rk4"))
 
 
 def learned_period(model, n: int = 512, **kw) -> float:
@@ -113,10 +127,13 @@ class Polyline(NamedTuple):
     phase: jax.Array  # [M] phase (radians) of each vertex
 
 
-def coarse_polyline(ref: np.ndarray, tol: float, max_points: int = 256) -> Polyline:
+def coarse_polyline(ref: np.ndarray, tol: float, max_points: int = 256, pad_to: int | None = None) -> Polyline:
     """The fewest vertices (32..max_points, a power of two) taken from ``ref`` whose
     polyline stays within tol/10 of every ref point: the chord error then
-    barely moves the convergence decision."""
+    barely moves the convergence decision.
+
+    ``pad_to``: repeat vertex 0 (zero-length edges) up to this many vertices, so the
+    shape, and with it the compiled sweep, does not depend on the cycle."""
     n = len(ref)
     m = 32
     while True:
@@ -125,6 +142,9 @@ def coarse_polyline(ref: np.ndarray, tol: float, max_points: int = 256) -> Polyl
         if m >= max_points or m >= n or cyc.polyline_distance(ref, pts).max() <= 0.1 * tol:
             break
         m *= 2
+    if pad_to is not None and pad_to > len(pts):
+        idx = np.concatenate([idx, np.full(pad_to - len(pts), idx[0])])
+        pts = ref[idx]
     ab = np.roll(pts, -1, axis=0) - pts
     l2 = np.sum(ab * ab, axis=1)
     inv = np.where(l2 > 0, 1.0 / np.where(l2 > 0, l2, 1.0), 0.0)
