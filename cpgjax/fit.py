@@ -417,23 +417,27 @@ class _Ahead:
     def __init__(self, pr: _Problem, cfg: FitConfig, c, band, base_params, osc, dt_base, contraction):
         import threading
 
-        d = pr.tb.c.shape[1]
-        k1, k2 = jax.random.split(jax.random.PRNGKey(0))
-        self.maps = {"forward": mlp.init(k1, d, d, cfg.width), "backward": mlp.init(k2, d, d, cfg.width)}
+        self.pr, self.cfg, self.program, self.stand_in = pr, cfg, None, None
+        self._parts = (c, band, base_params, osc, dt_base, contraction)
+        self._thread = threading.Thread(target=self._run, name="cpgjax-fit-compile", daemon=True)
+        self._thread.start()
+
+    def _stand_in(self):
+        c, band, base_params, osc, dt_base, contraction = self._parts
+        d = self.pr.tb.c.shape[1]
+        self.maps = {"forward": mlp.zeros(d, d, self.cfg.width), "backward": mlp.zeros(d, d, self.cfg.width)}
         params = CPGParams(forward=self.maps["forward"], backward=self.maps["backward"], base_params=base_params,
                            omega=jnp.float32(1.0), dt_base=jnp.float32(dt_base), contraction=jnp.float32(contraction),
                            center=jnp.zeros(d, jnp.float32), scale=jnp.ones(d, jnp.float32), base=osc)
-        self.stand_in = Model(params=params, cycle=c, margins={"phase": band.phase, "inner": band.inner,
-                                                               "outer": band.outer}, meta={})
-        self.pr, self.cfg, self.program = pr, cfg, None
-        self._thread = threading.Thread(target=self._run, name="cpgjax-fit-compile", daemon=True)
-        self._thread.start()
+        return Model(params=params, cycle=c, margins={"phase": band.phase, "inner": band.inner, "outer": band.outer},
+                     meta={})
 
     def _run(self):
         from cpgjax import report
         from cpgjax.basin import engine, reference
 
         try:
+            self.stand_in = self._stand_in()
             reference.warm_up(self.stand_in.params, self.stand_in.dim)
             if self.cfg.refine_steps > 0:
                 m = report.normalised(self.stand_in)

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.special import ndtri
-from scipy.stats import qmc
 
 import jax
 import jax.numpy as jnp
@@ -78,6 +77,8 @@ def _seed(key) -> int:
 def _halton(n: int, d: int, key) -> np.ndarray:
     if int(n) < 1:
         raise InputError(f"number of starts must be >= 1, got {n}")
+    from scipy.stats import qmc  # scipy.stats takes ~0.6 s to import: only where Halton starts are drawn
+
     return qmc.Halton(d, scramble=True, seed=np.random.default_rng(_seed(key))).random(int(n))
 
 

@@ -7,6 +7,7 @@ inverse (hand-eye) model all use this one definition.
 """
 from __future__ import annotations
 
+import functools
 from typing import Sequence
 
 import flax.linen as nn
@@ -29,10 +30,22 @@ class MLP(nn.Module):
         return nn.Dense(self.out)(x)
 
 
+@functools.lru_cache(maxsize=None)
+def _init_fn(d_in: int, d_out: int, width: int, depth: int):
+    # Compiled once per shape: flax's eager init dispatches ~50 small ops (~0.5 s on 2 cores).
+    module = MLP(hidden=(width,) * depth, out=d_out)
+    return jax.jit(lambda key: module.init(key, jnp.zeros((d_in,), jnp.float32))["params"])
+
+
 def init(key, d_in: int, d_out: int, width: int = 64, depth: int = 2):
     """Parameters of an MLP with ``depth`` hidden layers of ``width`` units."""
-    module = MLP(hidden=(width,) * depth, out=d_out)
-    return module.init(key, jnp.zeros((d_in,), jnp.float32))["params"]
+    return _init_fn(int(d_in), int(d_out), int(width), int(depth))(key)
+
+
+def zeros(d_in: int, d_out: int, width: int = 64, depth: int = 2):
+    """An all-zero parameter dict of ``init``'s structure (a stand-in where only shapes matter)."""
+    shapes = jax.eval_shape(_init_fn(int(d_in), int(d_out), int(width), int(depth)), jax.random.PRNGKey(0))
+    return jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
 
 
 def layers(params):
