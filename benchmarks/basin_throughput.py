@@ -31,6 +31,7 @@ ap.add_argument("--sweep", type=int, default=0, metavar="N", help="also run an N
 ap.add_argument("--peak-gflops", type=float, default=None, help="override the device's fp32 peak (GFLOP/s)")
 ap.add_argument("--cpu-devices", type=int, default=None, help="JAX CPU devices (default: one per available core)")
 ap.add_argument("--with-highest", action="store_true", help="GPU: also time the kernel with IEEE fp32 (CUDA-core) GEMMs")
+ap.add_argument("--all-kernels", action="store_true", help="GPU: also time the kernel's other tanh forms and GEMM splitting")
 ap.add_argument("--json", default=None, help="also write the figures to this JSON file")
 args = ap.parse_args()
 
@@ -234,8 +235,11 @@ for width in args.widths:
                 res[key] = {"error": f"{type(e).__name__}: {str(e)[:2000]}"}
             return res[key]
 
-        configs = [("tf32x3", None, 4, t) for t in ("libdevice", "exp", "rational")]
-        configs += [("tf32x3split", None, 4, "exp"), ("tf32", None, 4, "exp")]
+        # On an H100 (2026-12-13) the exp and rational tanh forms and the written-out tf32x3 were
+        # 2.5-3.5x slower than libdevice's tanh at width 64 (Triton's IEEE division): --all-kernels.
+        configs = [("tf32x3", None, 4, "libdevice"), ("tf32", None, 4, "libdevice")]
+        if args.all_kernels:
+            configs += [("tf32x3", None, 4, t) for t in ("exp", "rational")] + [("tf32x3split", None, 4, "exp")]
         if args.with_highest:
             configs.append(("highest", None, 4, "libdevice"))
         for c in configs:
@@ -245,7 +249,7 @@ for width in args.widths:
               and v["options"]["precision"] != "tf32"]
         if ok:
             best = max(ok, key=lambda v: v["steps_per_s"])["options"]
-            shapes = [(64, 4), (128, 8), (256, 8)] if width <= 64 else [(32, 4), (64, 8)]
+            shapes = [(16, 1), (32, 1), (32, 2), (64, 2), (128, 4), (128, 8)]
             for blk, warps in shapes:
                 kernel(best["precision"], blk, warps, best["tanh"])
             ok = [v for k, v in res.items() if k.startswith("pallas_") and "error" not in v and v["within_1e3"] == 1.0
@@ -273,7 +277,13 @@ if args.sweep:
     w64 = OUT["widths"].get(64, {})
     best = w64.get("pallas_best")
     be, opts = ("pallas", best["options"]) if GPU and best else ("xla" if GPU else "auto", None)
-    res = basin.sweep(m, starts, progress=True, backend=be, options=opts)
+    # A first sweep of one chunk compiles what the full one runs (same chunk shape), so the
+    # figure below is the sweep's own time; the compile is reported beside it.
+    chunk = (1 << 20) if GPU else (1 << 14)
+    t = time.perf_counter()
+    basin.sweep(m, starts[:chunk], backend=be, options=opts, chunk=chunk)
+    compile_s = time.perf_counter() - t
+    res = basin.sweep(m, starts, progress=True, backend=be, options=opts, chunk=chunk)
     peak_mem = None
     try:
         peak_mem = DEV.memory_stats().get("peak_bytes_in_use")
@@ -281,10 +291,11 @@ if args.sweep:
         pass
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     OUT["sweep"] = {"grid": args.sweep, "starts": len(starts), "steps_per_start": res.steps_per_start,
-                    "seconds": res.seconds, "backend": res.backend, "options": opts, "devices": res.devices,
+                    "seconds": res.seconds, "first_chunk_with_compile_s": compile_s, "backend": res.backend, "options": opts,
+                    "devices": res.devices,
                     "steps_per_s": len(starts) * res.steps_per_start / res.seconds,
                     "device_peak_bytes": peak_mem, "host_peak_rss_bytes": rss}
-    say(f"sweep {args.sweep}^2 x {res.steps_per_start} steps: {res.seconds:.1f} s "
+    say(f"sweep {args.sweep}^2 x {res.steps_per_start} steps: {res.seconds:.1f} s (first chunk with compile: {compile_s:.1f} s) "
         f"({OUT['sweep']['steps_per_s'] / 1e9:.2f} G steps/s, {res.backend}, {res.devices} dev), "
         f"device peak {peak_mem} B, host peak RSS {rss / 2**20:.0f} MiB")
 

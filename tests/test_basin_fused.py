@@ -156,3 +156,15 @@ def test_fused_rollout_within_float32_rounding_of_reference():
         assert np.abs(b.final_state - ref.final_state).max() <= 3 * yard, opts
         assert np.abs(b.final_state - q64).max() <= 3 * yard, opts
         np.testing.assert_array_equal(b.converged, ref.converged)
+
+
+def test_kernel_falls_back_where_its_weights_overflow_shared_memory(monkeypatch):
+    """Width 128 at tf32x3 keeps 256 KiB of weights resident (an H100 has 227): 'auto' takes the XLA path."""
+    wide, narrow = circle_model(width=128), circle_model(width=64)
+    assert not kernels.supports(ref_mod.as_f32(wide.params))
+    assert kernels.supports(ref_mod.as_f32(wide.params), {"precision": "tf32"})
+    assert kernels.supports(ref_mod.as_f32(narrow.params))
+    monkeypatch.setattr(fused, "pick", lambda backend, method: "pallas")  # as on a GPU
+    args = (None, None, 0.01, "euler", None, "auto", 0.5, None, None, None, {"precision": "tf32x3"})
+    assert engine._setup(wide, 64, *args).backend == "xla"
+    assert engine._setup(narrow, 64, *args).backend == "pallas"

@@ -162,6 +162,11 @@ def _setup(model, n, duration, dt, tol, method, chunk, backend, hold, field, par
     plan = make_plan(period, duration, dt, hold)
     tol_abs = float(tol) * cyc.size(model.cycle)
     opts = dict(options or {})
+    if be == "pallas" and backend in ("auto", "fused"):
+        from cpgjax.basin import kernels
+
+        if not kernels.supports(prm, opts):  # e.g. width-128 weights overflow shared memory at tf32x3
+            be, opts = "xla", {k: v for k, v in opts.items() if k in ("tile", "unroll")}
     if be == "xla" and "unroll" not in opts and n <= SMALL_SWEEP:
         opts["unroll"] = 1  # a small sweep is compile-bound: an unrolled loop body compiles ~2x slower
     run = _runner(be, fld, method, plan, devs, tuple(sorted(opts.items())) if be != "reference" else ())

@@ -63,8 +63,29 @@ BASES = {
 }
 
 
-def supports(params) -> bool:
-    """Whether the kernel can run this CPG (a known base, tanh MLPs of equal hidden widths >= 16)."""
+SMEM_BYTES = 200 * 1024  # shared memory a program may use (an H100 has 227 KiB per block)
+
+
+def smem_bytes(params, precision: str = "tf32x3", block: int | None = None) -> int:
+    """Shared memory one program needs, roughly: the hidden kernels it keeps resident (twice, as
+    TF32 high and low parts, for the x3 precisions) and two staged [block, width] activations."""
+    copies = 2 if precision in ("tf32x3", "tf32x3split") else 1
+    total, width = 0, 0
+    for m in (params.forward, params.backward):
+        ls = mlp.layers(m)
+        width = max(width, max(w.shape[1] for w, _ in ls[:-1]))
+        total += sum(int(w.shape[0]) * int(w.shape[1]) * 4 * copies for w, _ in ls[1:-1])
+    return total + 2 * (block or default_block(width)) * width * 4
+
+
+def default_block(width: int) -> int:
+    """Starts per program: 64 (fastest on an H100 for widths 32 and 64, benchmarks/basin_throughput.py)."""
+    return 64
+
+
+def supports(params, options: dict | None = None) -> bool:
+    """Whether the kernel can run this CPG: a known base, tanh MLPs of equal hidden widths >= 16,
+    and resident weights that fit in shared memory (width 128 at tf32x3 does not)."""
     if params.base.name not in BASES:
         return False
     for m in (params.forward, params.backward):
@@ -72,7 +93,8 @@ def supports(params) -> bool:
         widths = {w.shape[1] for w, _ in ls[:-1]}
         if len(widths) != 1 or min(widths) < 16:
             return False
-    return True
+    opts = options or {}
+    return smem_bytes(params, opts.get("precision") or "tf32x3", opts.get("block")) <= SMEM_BYTES
 
 
 def _pow2(n: int) -> int:
@@ -235,8 +257,8 @@ def chunk_fn(method: str, plan, block: int | None = None, precision: str | None 
     """(params, poly, tol, dt, q0 [B, D]) -> (q [B, D], far [B]) by one pallas_call.
 
     ``platform`` overrides the default device's platform (to lower for GPU elsewhere).
-    ``block`` (starts per program) defaults to 128, or 64 for maps wider than 64
-    (a width-128 program at 128 starts needs 256 KiB of shared memory; an H100 has 227).
+    ``block`` (starts per program) defaults to ``default_block`` (64). ``supports`` says whether the
+    program's resident weights fit in shared memory; the sweep falls back to the XLA path otherwise.
     """
 
     def run(params, poly, tol, dt, q0):
@@ -249,7 +271,7 @@ def chunk_fn(method: str, plan, block: int | None = None, precision: str | None 
         n1, n2, scal, geo, d, dp, mp = _pack(params, dt, poly, tol, split)
         b = q0.shape[0]
         width = max(w.shape[-1] for w in jax.tree_util.tree_leaves((params.forward, params.backward)))
-        blk = min(block or (128 if width <= 64 else 64), max(16, _pow2(b)))
+        blk = min(block or default_block(width), max(16, _pow2(b)))
         bp = -(-b // blk) * blk
         qt = jnp.zeros((dp, bp), jnp.float32).at[:d, :b].set(q0.T)
         if bp > b:
