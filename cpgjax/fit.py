@@ -268,18 +268,19 @@ def closed_loop_loss(pr: _Problem, cfg: FitConfig, poly, mp, x0, i_on):
     return l_disp + cfg.refine_anchor * l_on
 
 
+REFINE_ATTEMPTS = (1.0, 0.5)  # learning-rate scales of the refinement's attempts
 REFINE_VERTICES = 256  # the refinement's distance polyline, padded to a fixed size (one compilation per fit)
 
 
 def refine_program(pr: _Problem, cfg: FitConfig, maps):
-    """The refinement loop, compiled: (maps, key, poly) -> (maps, [first, last] mean losses).
+    """The refinement loop, compiled: (maps, key, poly, lr_scale) -> (maps, [first, last] mean losses).
 
     ``maps`` gives only the structure; ``poly`` is a Polyline of REFINE_VERTICES vertices."""
     n = cfg.refine_steps
     sched = optax.warmup_cosine_decay_schedule(0.0, cfg.refine_lr, max(1, n // 10), n, cfg.refine_lr * 0.1)
     tx = optax.chain(optax.clip_by_global_norm(1.0), optax.adam(sched))
 
-    def run(mp, key, poly):
+    def run(mp, key, poly, lr_scale):
         def loss_fn(m, k):
             k_x, k_t, k_on = jax.random.split(k, 3)
             x0 = displaced(k_x, pr.tb, cfg.refine_batch, cfg.refine_lo * pr.size, cfg.refine_hi * pr.size)
@@ -292,6 +293,7 @@ def refine_program(pr: _Problem, cfg: FitConfig, maps):
             mp, st = carry
             (_, lc), g = jax.value_and_grad(loss_fn, has_aux=True)(mp, k)
             u, st = tx.update(g, st, mp)
+            u = jax.tree_util.tree_map(lambda a: a * lr_scale, u)  # Adam's steps scale with the learning rate
             return (optax.apply_updates(mp, u), st), lc
 
         (mp, _), lcs = jax.lax.scan(body, (mp, tx.init(mp)), jax.random.split(key, n))
@@ -305,10 +307,11 @@ def refine_program(pr: _Problem, cfg: FitConfig, maps):
     poly = Polyline(a=f32(REFINE_VERTICES, d), ab=f32(REFINE_VERTICES, d), inv_len2=f32(REFINE_VERTICES),
                     phase=f32(REFINE_VERTICES))
     abstract = jax.tree_util.tree_map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype), maps)
-    return jax.jit(run).lower(abstract, jax.ShapeDtypeStruct((2,), jnp.uint32), poly).compile()
+    return jax.jit(run).lower(abstract, jax.ShapeDtypeStruct((2,), jnp.uint32), poly,
+                              jax.ShapeDtypeStruct((), jnp.float32)).compile()
 
 
-def refine(key, pr: _Problem, cfg: FitConfig, maps, learned: np.ndarray, program=None):
+def refine(key, pr: _Problem, cfg: FitConfig, maps, learned: np.ndarray, program=None, lr_scale: float = 1.0):
     """Closed-loop refinement of both maps: Adam on closed_loop_loss + refine_weight * tube_loss.
 
     Distances are to ``learned`` [n, D], the open-loop fit's limit cycle in normalised units (what
@@ -322,7 +325,7 @@ def refine(key, pr: _Problem, cfg: FitConfig, maps, learned: np.ndarray, program
     poly = coarse_polyline(np.asarray(learned, np.float64), 0.001 * pr.size, max_points=REFINE_VERTICES,
                            pad_to=REFINE_VERTICES)
     program = refine_program(pr, cfg, maps) if program is None else program
-    mp, first, last = program(maps, jnp.asarray(key, jnp.uint32), poly)
+    mp, first, last = program(maps, jnp.asarray(key, jnp.uint32), poly, jnp.float32(lr_scale))
     return mp, (first.tolist(), last.tolist())
 
 
@@ -390,20 +393,34 @@ def _refined(model: Model, pr: _Problem, cfg: FitConfig, maps, key, name: str, p
     if before == 1.0:
         return model
     t0 = time.perf_counter()
-    maps, (first, last) = refine(k_refine, pr, cfg, maps, learned, program)
-    info = {"recovered_before": before, "recovered_after": None, "kept": False,
-            "loss_first": first, "loss_last": last}
-    candidate = None
-    if all(np.all(np.isfinite(np.asarray(a))) for a in jax.tree_util.tree_leaves(maps)):
+    info = {"recovered_before": before, "recovered_after": None, "kept": False, "attempts": []}
+    best = before
+    if program is None:
+        program = refine_program(pr, cfg, maps)
+    # Adam through rollouts can diverge from a poor start; a second attempt at half the step
+    # size (another key, the same compiled loop) runs only if the first did not reach 100 %.
+    for attempt, lr_scale in enumerate(REFINE_ATTEMPTS):
+        k = k_refine if attempt == 0 else jax.random.fold_in(k_refine, attempt)
+        new_maps, (first, last) = refine(k, pr, cfg, maps, learned, program, lr_scale)
+        rec = {"lr_scale": lr_scale, "loss_first": first, "loss_last": last, "recovered": None}
+        info["attempts"].append(rec)
+        if not all(np.all(np.isfinite(np.asarray(a))) for a in jax.tree_util.tree_leaves(new_maps)):
+            continue
         omega = model.params.omega * model.cycle.period / model.meta["info"]["period_before_scaling"]
         try:  # the open-loop omega again, then the same time scaling
             candidate = _rescaled(model._replace(params=model.params.replace(
-                forward=maps["forward"], backward=maps["backward"], omega=omega), meta=copy.deepcopy(model.meta)), name)
-            info["recovered_after"] = _recovery_check(candidate, cfg, k_check)[0]
+                forward=new_maps["forward"], backward=new_maps["backward"], omega=omega),
+                meta=copy.deepcopy(model.meta)), name)
+            rec["recovered"] = _recovery_check(candidate, cfg, k_check)[0]
         except InputError:
-            candidate = None
-    if candidate is not None and info["recovered_after"] > before:
-        model, info["kept"] = candidate, True
+            continue
+        if rec["recovered"] > best:
+            best, kept_model = rec["recovered"], candidate
+            info.update(recovered_after=best, kept=True)
+        if best == 1.0:
+            break
+    if info["kept"]:
+        model = kept_model
     info["seconds"] = time.perf_counter() - t0
     model.meta["info"]["refine"] = info
     return model

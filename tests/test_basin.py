@@ -121,10 +121,12 @@ def test_padded_polyline_gives_the_same_distances():
     b = ref_mod.coarse_polyline(ref, 0.05, max_points=64, pad_to=256)
     assert a.a.shape[0] < 256 == b.a.shape[0]
     q = jnp.asarray(np.random.default_rng(0).normal(size=(64, 2)), jnp.float32)
+    last = 0.5 * (a.a[-1] + a.a[0])  # the middle of the closing edge: phase just below 2 pi
+    q = jnp.concatenate([q, jnp.stack([last, 1.02 * last])])
     da, pa = jax.vmap(ref_mod.nearest, in_axes=(None, 0))(a, q)
     db, pb = jax.vmap(ref_mod.nearest, in_axes=(None, 0))(b, q)
     np.testing.assert_array_equal(np.asarray(da), np.asarray(db))
-    np.testing.assert_array_equal(np.asarray(pa), np.asarray(pb))
+    np.testing.assert_allclose(np.asarray(pa), np.asarray(pb), atol=1e-5)
 
 
 def test_warm_up_compiles_what_a_small_sweep_runs():

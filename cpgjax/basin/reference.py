@@ -142,14 +142,19 @@ def coarse_polyline(ref: np.ndarray, tol: float, max_points: int = 256, pad_to: 
         if m >= max_points or m >= n or cyc.polyline_distance(ref, pts).max() <= 0.1 * tol:
             break
         m *= 2
+    phase = 2 * np.pi * idx / n
     if pad_to is not None and pad_to > len(pts):
-        idx = np.concatenate([idx, np.full(pad_to - len(pts), idx[0])])
+        # Padding vertices sit on vertex 0 one turn later, so the last real edge still
+        # interpolates its phase up to 2 pi (``nearest``).
+        k = pad_to - len(pts)
+        idx = np.concatenate([idx, np.full(k, idx[0])])
+        phase = np.concatenate([phase, np.full(k, phase[0] + 2 * np.pi)])
         pts = ref[idx]
     ab = np.roll(pts, -1, axis=0) - pts
     l2 = np.sum(ab * ab, axis=1)
     inv = np.where(l2 > 0, 1.0 / np.where(l2 > 0, l2, 1.0), 0.0)
     return Polyline(a=jnp.asarray(pts, jnp.float32), ab=jnp.asarray(ab, jnp.float32),
-                    inv_len2=jnp.asarray(inv, jnp.float32), phase=jnp.asarray(2 * np.pi * idx / n, jnp.float32))
+                    inv_len2=jnp.asarray(inv, jnp.float32), phase=jnp.asarray(phase, jnp.float32))
 
 
 def nearest(poly: Polyline, q):
