@@ -8,6 +8,7 @@ normal back within 1 % of the learned cycle inside 3 periods, median recovery
 import numpy as np
 import pytest
 
+from cpgjax import cycle as cyc
 from cpgjax import fit, report, shapes
 
 
@@ -111,8 +112,11 @@ def test_compile_ahead_prepares_the_refinement_and_the_check():
     m = report.normalised(ahead.stand_in)
     st = engine._setup(m, cfg.refine_check, 3 * m.period, None, 0.01, "rk4", None, "auto", 0.5, None, None, None, None)
     assert st.run._cache_size() >= 1
-    maps, _ = fit.train(jax.random.PRNGKey(0), pr, cfg)
-    learned = report.basin.reference_cycle(m)
+    from cpgjax.maps import mlp
+
+    k1, k2 = jax.random.split(jax.random.PRNGKey(0))
+    maps = {"forward": mlp.init(k1, 3, 3, cfg.width), "backward": mlp.init(k2, 3, 3, cfg.width)}
+    learned = cyc.sample(m.cycle, 512)
     out, (first, last) = fit.refine(jax.random.PRNGKey(1), pr, cfg, maps, learned, ahead.program)
     assert np.all(np.isfinite(first + last))
     changed = jax.tree_util.tree_map(lambda a, b: bool(np.any(np.asarray(a) != np.asarray(b))), out, maps)
