@@ -339,6 +339,21 @@ def _recovery_check(model: Model, cfg: FitConfig, key):
     return rec["recovered_fraction"], basin.reference_cycle(model_n)
 
 
+def model_builder(c, band: margins.Band, osc, base_params, dt_base, contraction, center, scale):
+    """(maps, omega, meta) -> the fitted CPG's Model with these maps (all else fixed by the fit)."""
+    tables = {"phase": band.phase, "inner": band.inner, "outer": band.outer}
+
+    def make_model(maps, omega, meta):
+        params = CPGParams(
+            forward=maps["forward"], backward=maps["backward"], base_params=base_params,
+            omega=jnp.float32(omega), dt_base=jnp.float32(dt_base), contraction=jnp.float32(contraction),
+            center=jnp.asarray(center, jnp.float32), scale=jnp.asarray(scale, jnp.float32), base=osc,
+        )
+        return Model(params=params, cycle=c, margins=tables, meta=meta)
+
+    return make_model
+
+
 def fit_cycle(cycle_fit: demonstration.CycleFit, rate: float, *, config: FitConfig | None = None, seed: int = 0,
               name: str = "demo") -> FitResult:
     """Fit the maps for an extracted cycle; returns a Model in the demo's units."""
@@ -362,23 +377,18 @@ def fit_cycle(cycle_fit: demonstration.CycleFit, rate: float, *, config: FitConf
     key = jax.random.PRNGKey(seed)
     # What follows training (period, recovery check, refinement) compiles for the maps' shapes
     # only: compile it on another thread while the maps train (hides ~7 s on 2 cores).
-    ahead = _Ahead(pr, cfg, c, band, base_params, osc, dt_base, contraction)
+    make_model = model_builder(c, band, osc, base_params, dt_base, contraction, center, scale)
+    ahead = _Ahead(pr, cfg, make_model)
     maps, loss = train(key, pr, cfg)
     ahead.join()
     if not np.isfinite(loss):
         raise InputError(f"{name}: training diverged (loss {loss}); try another --seed or a smaller learning rate")
-    params = CPGParams(
-        forward=maps["forward"], backward=maps["backward"], base_params=base_params,
-        omega=jnp.float32(2 * np.pi / c.period), dt_base=jnp.float32(dt_base), contraction=jnp.float32(contraction),
-        center=jnp.asarray(center, jnp.float32), scale=jnp.asarray(scale, jnp.float32), base=osc,
-    )
     meta = {
         "base": cfg.base, "rate": float(rate),
         "info": {"config": cfg._asdict(), "seed": int(seed), "loss": loss, "loops": cycle_fit.loops,
                  "transient_s": cycle_fit.transient_s, "noise": cycle_fit.noise, "harmonics": cycle_fit.harmonics},
     }
-    model = _rescaled(Model(params=params, cycle=c, margins={"phase": band.phase, "inner": band.inner, "outer": band.outer},
-                            meta=meta), name)
+    model = _rescaled(make_model(maps, 2 * np.pi / c.period, meta), name)
     meta["info"]["refine"] = None
     if cfg.refine_steps > 0:
         model = _refined(model, pr, cfg, maps, jax.random.fold_in(key, 1), name, ahead.program)
@@ -431,30 +441,22 @@ class _Ahead:
     with the fitted one's structure (untrained maps): the period's rollout, the recovery check's
     sweep and the refinement loop. An optimisation only: whatever fails here compiles later."""
 
-    def __init__(self, pr: _Problem, cfg: FitConfig, c, band, base_params, osc, dt_base, contraction):
+    def __init__(self, pr: _Problem, cfg: FitConfig, make_model):
         import threading
 
         self.pr, self.cfg, self.program, self.stand_in = pr, cfg, None, None
-        self._parts = (c, band, base_params, osc, dt_base, contraction)
+        self._make_model = make_model  # (maps, omega, meta) -> Model, as the fit builds its own
         self._thread = threading.Thread(target=self._run, name="cpgjax-fit-compile", daemon=True)
         self._thread.start()
-
-    def _stand_in(self):
-        c, band, base_params, osc, dt_base, contraction = self._parts
-        d = self.pr.tb.c.shape[1]
-        self.maps = {"forward": mlp.zeros(d, d, self.cfg.width), "backward": mlp.zeros(d, d, self.cfg.width)}
-        params = CPGParams(forward=self.maps["forward"], backward=self.maps["backward"], base_params=base_params,
-                           omega=jnp.float32(1.0), dt_base=jnp.float32(dt_base), contraction=jnp.float32(contraction),
-                           center=jnp.zeros(d, jnp.float32), scale=jnp.ones(d, jnp.float32), base=osc)
-        return Model(params=params, cycle=c, margins={"phase": band.phase, "inner": band.inner, "outer": band.outer},
-                     meta={})
 
     def _run(self):
         from cpgjax import report
         from cpgjax.basin import engine, reference
 
         try:
-            self.stand_in = self._stand_in()
+            d = self.pr.tb.c.shape[1]
+            self.maps = {"forward": mlp.zeros(d, d, self.cfg.width), "backward": mlp.zeros(d, d, self.cfg.width)}
+            self.stand_in = self._make_model(self.maps, 1.0, {})
             reference.warm_up(self.stand_in.params, self.stand_in.dim)
             if self.cfg.refine_steps > 0:
                 m = report.normalised(self.stand_in)

@@ -137,7 +137,7 @@ def test_warm_up_compiles_what_a_small_sweep_runs():
     stand_in = circle_model(width=16, seed=2)  # other weights, same shapes
     kw = dict(duration=0.6, method="rk4", tol=0.02)
     engine.warm_up(stand_in, 50, **kw)
-    run = engine._setup(m, 50, kw["duration"], None, kw["tol"], "rk4", None, "auto", 0.5, None, None, None, None).run
+    run = engine._setup(m, 50, **kw).run
     before = run._cache_size()
     assert before >= 1
     basin.sweep(m, basin.box_starts(m, 50, key=0), **kw)

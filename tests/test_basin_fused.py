@@ -165,6 +165,5 @@ def test_kernel_falls_back_where_its_weights_overflow_shared_memory(monkeypatch)
     assert kernels.supports(ref_mod.as_f32(wide.params), {"precision": "tf32"})
     assert kernels.supports(ref_mod.as_f32(narrow.params))
     monkeypatch.setattr(fused, "pick", lambda backend, method: "pallas")  # as on a GPU
-    args = (None, None, 0.01, "euler", None, "auto", 0.5, None, None, None, {"precision": "tf32x3"})
-    assert engine._setup(wide, 64, *args).backend == "xla"
-    assert engine._setup(narrow, 64, *args).backend == "pallas"
+    assert engine._setup(wide, 64, options={"precision": "tf32x3"}).backend == "xla"
+    assert engine._setup(narrow, 64, options={"precision": "tf32x3"}).backend == "pallas"

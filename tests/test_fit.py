@@ -106,11 +106,12 @@ def test_compile_ahead_prepares_the_refinement_and_the_check():
     bp = osc.init()
     t_base = osc.period(bp)
     pr = fit._problem(band, osc, bp, cfg, t_base / 200, 2 * np.pi / t_base)
-    ahead = fit._Ahead(pr, cfg, cf.cycle, band, bp, osc, t_base / 200, 2 * np.pi / t_base)
+    make_model = fit.model_builder(cf.cycle, band, osc, bp, t_base / 200, 2 * np.pi / t_base, center, scale)
+    ahead = fit._Ahead(pr, cfg, make_model)
     ahead.join()
     assert ahead.program is not None
     m = report.normalised(ahead.stand_in)
-    st = engine._setup(m, cfg.refine_check, 3 * m.period, None, 0.01, "rk4", None, "auto", 0.5, None, None, None, None)
+    st = engine._setup(m, cfg.refine_check, duration=3 * m.period, **report.RECOVERY_SWEEP)
     assert st.run._cache_size() >= 1
     from cpgjax.maps import mlp
 

@@ -139,7 +139,8 @@ class _Setup(NamedTuple):
     params: object
 
 
-def _setup(model, n, duration, dt, tol, method, chunk, backend, hold, field, params, devices, options) -> _Setup:
+def _setup(model, n, *, duration=None, dt=None, tol=0.01, method="euler", chunk=None, backend="auto", hold=0.5,
+           field=None, params=None, devices=None, options=None) -> _Setup:
     """What a sweep of n starts compiles and runs: checked options, plan, runner, chunk size."""
     period = model.period
     duration = 5.0 * period if duration is None else float(duration)
@@ -188,11 +189,7 @@ def warm_up(model, n: int, **kw) -> None:
     if n > SMALL_SWEEP:
         raise ValueError(f"warm_up covers sweeps of at most {SMALL_SWEEP} starts, got {n}")
     kw.pop("progress", None)
-    names = ("duration", "dt", "tol", "method", "chunk", "backend", "hold", "field", "params", "devices", "options")
-    defaults = dict(duration=None, dt=None, tol=0.01, method="euler", chunk=None, backend="auto", hold=0.5, field=None,
-                    params=None, devices=None, options=None)
-    defaults.update(kw)
-    st = _setup(model, n, *(defaults[k] for k in names))
+    st = _setup(model, n, **kw)
     ring = np.stack([np.cos(np.linspace(0, 2 * np.pi, 64, endpoint=False))] * model.dim, 1)
     poly = ref_mod.coarse_polyline(ring, st.tol_abs, max_points=32, pad_to=POLY_PAD)
     q0 = jnp.zeros((st.chunk, model.dim), jnp.float32)
@@ -221,7 +218,8 @@ def sweep(model, starts, *, duration: float | None = None, dt: float | None = No
     if not np.all(np.isfinite(starts)):
         raise InputError("starts contain NaN or inf; give finite initial states")
     n = len(starts)
-    st = _setup(model, n, duration, dt, tol, method, chunk, backend, hold, field, params, devices, options)
+    st = _setup(model, n, duration=duration, dt=dt, tol=tol, method=method, chunk=chunk, backend=backend, hold=hold,
+                field=field, params=params, devices=devices, options=options)
     be, run, plan, chunk, dt, tol_abs, n_dev = st.backend, st.run, st.plan, st.chunk, st.dt, st.tol_abs, st.n_dev
     ref = ref_mod.reference_cycle(model, field=field, params=params)
     poly = ref_mod.coarse_polyline(ref, tol_abs, pad_to=POLY_PAD if n <= SMALL_SWEEP else None)
