@@ -249,7 +249,9 @@ for width in args.widths:
               and v["options"]["precision"] != "tf32"]
         if ok:
             best = max(ok, key=lambda v: v["steps_per_s"])["options"]
-            shapes = [(16, 1), (32, 1), (32, 2), (64, 2), (128, 4), (128, 8)]
+            # On an H100 (2026-12-13, benchmarks/results/kernel_shapes_h100_*) 64 starts x 4 warps
+            # won at width 64; 16-32 starts or 1, 2, 8 warps ran 0.56-1.33 G/s, 128 starts 1.85-2.04.
+            shapes = [(32, 2), (64, 8), (128, 8)]
             for blk, warps in shapes:
                 kernel(best["precision"], blk, warps, best["tanh"])
             ok = [v for k, v in res.items() if k.startswith("pallas_") and "error" not in v and v["within_1e3"] == 1.0
