@@ -26,13 +26,13 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import numpy as np  # noqa: E402
 
 
-def bench_c(threads: int, batch: int, frames: int, repeats: int):
+def bench_c(threads: int, batch: int, frames: int, repeats: int, iterations: int = 4, solver: str = "newton"):
     import mujoco
     from mujoco import rollout
 
     from cpgjax.marionette import env as menv
 
-    env = menv.make()
+    env = menv.make(menv.EnvConfig(iterations=iterations, ls_iterations=iterations, solver=solver))
     m = env.mj_model
     rng = np.random.default_rng(0)
     d0 = menv.mj_reset_to(env, np.asarray(env.commands(np.array([0.06, 0.15]))))
@@ -51,7 +51,8 @@ def bench_c(threads: int, batch: int, frames: int, repeats: int):
         st, _ = rollout.rollout(m, datas, init, ctrl, nstep=nstep)
         best = min(best, time.perf_counter() - t)
     assert np.isfinite(st).all()
-    return {"backend": "c-rollout", "threads": threads, "batch": batch, "steps": batch * nstep, "seconds": best, "steps_per_s": batch * nstep / best}
+    return {"backend": "c-rollout", "threads": threads, "batch": batch, "steps": batch * nstep, "seconds": best,
+            "steps_per_s": batch * nstep / best, "solver": solver, "iterations": iterations}
 
 
 def bench_mjx(batches, frames: int, repeats: int, iterations: int, max_seconds: float = float("inf"), solver: str = "newton"):
@@ -140,16 +141,17 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--max-seconds", type=float, default=float("inf"), help="start no new MJX batch after this many seconds")
     a = ap.parse_args(argv)
+    settings = [(solver, int(its or a.iterations)) for solver, _, its in (spec.partition(":") for spec in a.solvers.split(","))]
     if a.backend in ("c", "all"):
-        print(json.dumps(bench_c(a.threads, a.c_batch, a.frames, a.repeats)), flush=True)
+        for solver, its in settings:  # the same solver settings as the MJX rows, for like-for-like ratios
+            print(json.dumps(bench_c(a.threads, a.c_batch, a.frames, a.repeats, its, solver)), flush=True)
     if a.backend in ("detect", "all"):
         print(json.dumps(bench_detect(200)), flush=True)
     if a.backend in ("mjx", "all"):
         t0 = time.perf_counter()
-        for spec in a.solvers.split(","):
-            solver, _, its = spec.partition(":")
+        for solver, its in settings:
             left = a.max_seconds - (time.perf_counter() - t0)
-            bench_mjx([int(x) for x in a.batches.split(",")], a.frames, a.repeats, int(its or a.iterations), left, solver)
+            bench_mjx([int(x) for x in a.batches.split(",")], a.frames, a.repeats, its, left, solver)
     return 0
 
 

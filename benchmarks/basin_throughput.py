@@ -237,7 +237,10 @@ for width in args.widths:
 
         # On an H100 (2026-12-13) the exp and rational tanh forms and the written-out tf32x3 were
         # 2.5-3.5x slower than libdevice's tanh at width 64 (Triton's IEEE division): --all-kernels.
-        configs = [("tf32x3", None, 4, "libdevice"), ("tf32", None, 4, "libdevice")]
+        # "mufu" is the exp form as inline PTX (ex2/rcp.approx), no IEEE division; "approx" is
+        # tanh.approx.f32 (TF32-like error) and, like one TF32 pass, only a speed bound.
+        configs = [("tf32x3", None, 4, t) for t in ("libdevice", "mufu", "approx")]
+        configs += [("tf32", None, 4, t) for t in ("libdevice", "mufu", "approx")]
         if args.all_kernels:
             configs += [("tf32x3", None, 4, t) for t in ("exp", "rational")] + [("tf32x3split", None, 4, "exp")]
         if args.with_highest:
@@ -246,7 +249,7 @@ for width in args.widths:
             kernel(*c)
         # float32-accurate: every start within 1e-3 of the fp32 reference after one period
         ok = [v for k, v in res.items() if k.startswith("pallas_") and "error" not in v and v["within_1e3"] == 1.0
-              and v["options"]["precision"] != "tf32"]
+              and v["options"]["precision"] != "tf32" and v["options"]["tanh"] != "approx"]
         if ok:
             best = max(ok, key=lambda v: v["steps_per_s"])["options"]
             # On an H100 (2026-12-13, benchmarks/results/kernel_shapes_h100_*) 64 starts x 4 warps
@@ -255,7 +258,7 @@ for width in args.widths:
             for blk, warps in shapes:
                 kernel(best["precision"], blk, warps, best["tanh"])
             ok = [v for k, v in res.items() if k.startswith("pallas_") and "error" not in v and v["within_1e3"] == 1.0
-                  and v["options"]["precision"] != "tf32"]
+                  and v["options"]["precision"] != "tf32" and v["options"]["tanh"] != "approx"]
             res["pallas_best"] = max(ok, key=lambda v: v["steps_per_s"])
             say(f"  fastest float32-accurate kernel: {res['pallas_best']['options']} "
                 f"{res['pallas_best']['steps_per_s'] / 1e9:.2f} G steps/s")

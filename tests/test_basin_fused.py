@@ -44,7 +44,8 @@ def test_auto_backend_and_custom_field():
 
 
 @pytest.mark.parametrize("precision,method,tanh", [("tf32x3", "euler", "libdevice"), ("highest", "rk4", "rational"),
-                                                  ("tf32x3split", "euler", "exp")])
+                                                  ("tf32x3split", "euler", "exp"), ("tf32x3", "euler", "mufu"),
+                                                  ("tf32", "euler", "approx")])
 def test_kernel_lowers_to_triton(precision, method, tanh):
     """The GPU kernel's Triton lowering runs here (no GPU needed); compiling it to PTX needs the GPU."""
     m = circle_model(width=64)
@@ -57,7 +58,7 @@ def test_kernel_lowers_to_triton(precision, method, tanh):
     assert "xla.gpu.triton" in out.mlir_module()
 
 
-@pytest.mark.parametrize("precision,tanh", [("tf32x3split", "exp"), ("tf32x3", "rational")])
+@pytest.mark.parametrize("precision,tanh", [("tf32x3split", "exp"), ("tf32x3", "rational"), ("tf32x3", "mufu")])
 def test_kernel_variants_agree_in_interpret_mode(precision, tanh):
     """The kernel's tanh forms and its written-out tf32x3 give the reference's states (interpret mode)."""
     m = circle_model(width=16)

@@ -22,8 +22,11 @@ Precision of the hidden GEMMs (``precision``):
   float32 accuracy).
 
 ``tanh``: ``"libdevice"`` (``jnp.tanh``), ``"rational"`` (``fused.tanh_f32``,
-multiply-adds and one division) or ``"exp"`` (1 - 2/(exp(2x) + 1), one exp and
-one division; absolute error a few float32 ulps of 1).
+multiply-adds and one division), ``"exp"`` (1 - 2/(exp(2x) + 1), one exp and
+one IEEE division), ``"mufu"`` (the same formula as inline PTX: ex2.approx and
+rcp.approx on the special-function unit; absolute error a few float32 ulps of 1,
+like the others) or ``"approx"`` (PTX tanh.approx.f32, relative error ~2^-11: a
+speed bound, not float32 accuracy).
 
 Everything else (the base step, the checkpoint distances) is float32.
 Off GPU the kernel runs in Pallas interpret mode: a correctness check, not a
@@ -125,7 +128,48 @@ def _tanh_exp(x):
     return 1.0 - 2.0 / (jnp.exp(2.0 * x) + 1.0)
 
 
-TANHS = {"libdevice": jnp.tanh, "rational": fused.tanh_f32, "exp": _tanh_exp}
+# 1 - 2 / (2^(2x log2 e) + 1) on the special-function unit: two MUFU ops (ex2, rcp,
+# each within ~1 ulp) and three FMA-pipe ops, no branch. Absolute error a few
+# float32 ulps of 1, like libdevice's tanhf, at about a third of its instructions.
+# x -> +inf: 2^x = inf, rcp = 0, tanh = 1; x -> -inf: 2^x = 0, tanh = -1 (no NaN).
+_MUFU_TANH_PTX = """{
+.reg .f32 e;
+mul.ftz.f32 e, $1, 0f4038AA3B;
+ex2.approx.ftz.f32 e, e;
+add.ftz.f32 e, e, 0f3F800000;
+rcp.approx.ftz.f32 e, e;
+fma.rn.ftz.f32 $0, e, 0fC0000000, 0f3F800000;
+}"""
+
+
+def _tanh_mufu(x):
+    from jax.experimental.pallas import triton as pltriton
+
+    [y] = pltriton.elementwise_inline_asm(_MUFU_TANH_PTX, args=[x], constraints="=f,f", pack=1,
+                                          result_shape_dtypes=[jax.ShapeDtypeStruct(x.shape, x.dtype)])
+    return y
+
+
+def _tanh_mufu_emulated(x):  # the same formula for interpret mode (no PTX off GPU)
+    return 1.0 - 2.0 / (jnp.exp2(x * jnp.float32(2.0 / 0.6931471805599453)) + 1.0)
+
+
+def _tanh_approx(x):
+    from jax.experimental.pallas import triton as pltriton
+
+    return pltriton.approx_tanh(x)
+
+
+# name -> (GPU form, interpret-mode form). "approx" is PTX tanh.approx.f32 (one MUFU op,
+# relative error ~2^-11: TF32-like, a speed bound, not float32 accuracy); interpret mode
+# can only run the exact tanh in its place.
+TANHS = {
+    "libdevice": (jnp.tanh, jnp.tanh),
+    "rational": (fused.tanh_f32, fused.tanh_f32),
+    "exp": (_tanh_exp, _tanh_exp),
+    "mufu": (_tanh_mufu, _tanh_mufu_emulated),
+    "approx": (_tanh_approx, jnp.tanh),
+}
 
 
 def _pack(params, dt, poly, tol, split=False):
@@ -285,7 +329,7 @@ def chunk_fn(method: str, plan, block: int | None = None, precision: str | None 
         out_specs = [pl.BlockSpec((dp, blk), lambda i: (0, i)), pl.BlockSpec((blk,), lambda i: (i,))]
         base_fn, flat = BASES[params.base.name]
         kern = functools.partial(_kernel, d, len(mlp.layers(params.forward)) - 1, len(mlp.layers(params.backward)) - 1,
-                                 mp, method, plan, prec, split, TANHS[tanh], base_fn, len(flat(params.base_params)))
+                                 mp, method, plan, prec, split, TANHS[tanh][1 if interp else 0], base_fn, len(flat(params.base_params)))
         kwargs = {}
         if on_gpu and not interp:
             from jax.experimental.pallas import triton as pltriton
