@@ -329,14 +329,19 @@ def refine(key, pr: _Problem, cfg: FitConfig, maps, learned: np.ndarray, program
     return mp, (first.tolist(), last.tolist())
 
 
+REFINE_MAX_NRMSE = 0.004  # a refined cycle further than this from the demo's (of size) is not kept
+
+
 def _recovery_check(model: Model, cfg: FitConfig, key):
     """The report's recovery sweep on cfg.refine_check displaced starts: (recovered fraction,
-    the learned cycle [512, D] in normalised units)."""
+    the learned cycle [512, D] in normalised units, its orbital nRMSE against the demo cycle)."""
     from cpgjax import basin, report
 
     model_n = report.normalised(model)
     rec = report.recovery(model_n, cfg.refine_check, key)
-    return rec["recovered_fraction"], basin.reference_cycle(model_n)
+    learned = basin.reference_cycle(model_n)
+    in_units = learned * np.asarray(model.params.scale) + np.asarray(model.params.center)  # as the report measures it
+    return rec["recovered_fraction"], learned, report.orbital_error(model, in_units)["orbital_nrmse"]
 
 
 def model_builder(c, band: margins.Band, osc, base_params, dt_base, contraction, center, scale):
@@ -399,11 +404,13 @@ def _refined(model: Model, pr: _Problem, cfg: FitConfig, maps, key, name: str, p
     """Refine on the closed loop only where the open-loop fit leaves displaced starts behind, and
     keep the refined maps only if more of the same check's starts then recover."""
     k_check, k_refine = jax.random.split(key)
-    before, learned = _recovery_check(model, cfg, k_check)
+    before, learned, nrmse = _recovery_check(model, cfg, k_check)
     if before == 1.0:
         return model
     t0 = time.perf_counter()
-    info = {"recovered_before": before, "recovered_after": None, "kept": False, "attempts": []}
+    info = {"recovered_before": before, "recovered_after": None, "kept": False, "attempts": [], "nrmse_before": nrmse}
+    # Rollouts can buy attraction by bending the cycle: a candidate must keep the demo's shape.
+    max_nrmse = max(REFINE_MAX_NRMSE, nrmse)
     best = before
     if program is None:
         program = refine_program(pr, cfg, maps)
@@ -421,10 +428,10 @@ def _refined(model: Model, pr: _Problem, cfg: FitConfig, maps, key, name: str, p
             candidate = _rescaled(model._replace(params=model.params.replace(
                 forward=new_maps["forward"], backward=new_maps["backward"], omega=omega),
                 meta=copy.deepcopy(model.meta)), name)
-            rec["recovered"] = _recovery_check(candidate, cfg, k_check)[0]
+            rec["recovered"], _, rec["nrmse"] = _recovery_check(candidate, cfg, k_check)
         except InputError:
             continue
-        if rec["recovered"] > best:
+        if rec["recovered"] > best and rec["nrmse"] <= max_nrmse:
             best, kept_model = rec["recovered"], candidate
             info.update(recovered_after=best, kept=True)
         if best == 1.0:

@@ -129,6 +129,33 @@ def test_padded_polyline_gives_the_same_distances():
     np.testing.assert_allclose(np.asarray(pa), np.asarray(pb), atol=1e-5)
 
 
+@pytest.mark.parametrize("pad", [None, 256])
+def test_distance_batch_equals_the_min_over_every_edge(pad):
+    """distance_batch picks the edge by an expanded product but must give the brute-force min over
+    all edges, value and gradient, on a 6-D cycle with uneven edges, the closing edge included."""
+    ph = np.linspace(0, 2 * np.pi, 300, endpoint=False)
+    ring = np.stack([np.cos(ph), 0.5 * np.sin(2 * ph), 0.2 * np.cos(3 * ph), np.sin(ph), 0.3 * np.cos(2 * ph),
+                     0.1 * np.sin(5 * ph)], 1)
+    poly = ref_mod.coarse_polyline(ring, 0.003, max_points=256, pad_to=pad)
+    rng = np.random.default_rng(1)
+    q = ring[rng.integers(0, 300, 512)] + 0.05 * rng.normal(size=(512, 6))
+    real = np.asarray(ref_mod.coarse_polyline(ring, 0.003, max_points=256).a)  # without the padding vertices
+    closing = 0.5 * (real[0] + real[-1])  # on the closing edge
+    q = jnp.asarray(np.concatenate([q, [closing, closing + 0.01]]), jnp.float32)
+
+    def brute(q):
+        aq = q[:, None, :] - poly.a[None]
+        t = jnp.clip(jnp.sum(aq * poly.ab[None], -1) * poly.inv_len2[None], 0.0, 1.0)
+        r = aq - t[..., None] * poly.ab[None]
+        return jnp.sqrt(jnp.min(jnp.sum(r * r, -1), 1))
+
+    w = jnp.asarray(rng.normal(size=q.shape[0]), jnp.float32)
+    np.testing.assert_allclose(np.asarray(ref_mod.distance_batch(poly, q)), np.asarray(brute(q)), rtol=1e-6, atol=1e-7)
+    g = jax.grad(lambda x: jnp.sum(w * ref_mod.distance_batch(poly, x)))(q)
+    g_ref = jax.grad(lambda x: jnp.sum(w * brute(x)))(q)
+    np.testing.assert_allclose(np.asarray(g), np.asarray(g_ref), atol=1e-4)
+
+
 def test_warm_up_compiles_what_a_small_sweep_runs():
     """After engine.warm_up on a stand-in of the same structure, the sweep adds no compilation."""
     from cpgjax.basin import engine

@@ -79,7 +79,11 @@ def test_closed_loop_refinement_recovers_displaced_starts():
     info = res.model.meta["info"]["refine"]
     assert info is not None and info["recovered_before"] < 1.0, info  # the case does fail open-loop
     assert info["kept"] and info["recovered_after"] == 1.0, info
+    # The fit's own shape measure of the kept attempt is the report's (same units, same cycle).
+    kept = [a for a in info["attempts"] if a["recovered"] == info["recovered_after"]][-1]
+    assert kept["nrmse"] <= max(fit.REFINE_MAX_NRMSE, info["nrmse_before"]), info
     rep = report.check(res.model, grid=32, n_tube=256, n_recovery=200)
+    np.testing.assert_allclose(kept["nrmse"], rep["orbital_nrmse"], rtol=0.02)
     assert rep["recovery"]["recovered_fraction"] == 1.0, rep["recovery"]
     assert rep["recovery"]["median"] <= 0.10, rep["recovery"]
     assert rep["orbital_nrmse"] <= 0.005 and rep["hausdorff"] <= 0.02, rep

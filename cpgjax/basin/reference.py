@@ -14,6 +14,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax import lax
 import numpy as np
 
 from cpgjax import cpg
@@ -181,9 +182,31 @@ def distance(poly: Polyline, q):
 
 
 def distance_batch(poly: Polyline, q):
-    """Distances [B] of a batch q [B, D], laid out [M, B] so the min over vertices
-    is an elementwise min across rows (vectorised over starts on CPU)."""
-    aq = q.T[None, :, :] - poly.a[:, :, None]  # [M, D, B]
-    t = jnp.clip(jnp.sum(aq * poly.ab[:, :, None], axis=1) * poly.inv_len2[:, None], 0.0, 1.0)
-    r = aq - t[:, None, :] * poly.ab[:, :, None]
-    return jnp.sqrt(jnp.min(jnp.sum(r * r, axis=1), axis=0))
+    """Distances [B] of a batch q [B, D], differentiable in q.
+
+    The nearest edge is picked without gradient from two [B, D] x [D, M] products
+    (|q - a|^2 and (q - a).ab expanded), then the distance is computed exactly on
+    that edge alone: the same value, and the same gradient as a min over every
+    edge (which flows through the nearest edge only), at a fraction of the cost.
+    Float32 cancellation in the expansion can pick a neighbour of the nearest edge,
+    so the exact distance is the least over the picked edge and its two neighbours."""
+    qs = lax.stop_gradient(q)
+    hi = lax.Precision.HIGHEST
+    qa = jnp.dot(qs, poly.a.T, precision=hi)  # [B, M]
+    qab = jnp.dot(qs, poly.ab.T, precision=hi)
+    aab = jnp.sum(poly.a * poly.ab, axis=1)
+    aq2 = jnp.sum(qs * qs, axis=1)[:, None] - 2.0 * qa + jnp.sum(poly.a * poly.a, axis=1)[None, :]  # |q - a|^2
+    proj = qab - aab[None, :]  # (q - a).ab
+    t = jnp.clip(proj * poly.inv_len2[None, :], 0.0, 1.0)
+    ab2 = jnp.sum(poly.ab * poly.ab, axis=1)[None, :]
+    j = jnp.argmin(aq2 - t * (2.0 * proj - t * ab2), axis=1)  # [B]
+    m = poly.a.shape[0]
+    best = None
+    for k in (m - 1, 0, 1):  # the picked edge and its neighbours, exactly
+        jk = (j + k) % m
+        aq = q - poly.a[jk]
+        t = jnp.clip(jnp.sum(aq * poly.ab[jk], axis=1) * poly.inv_len2[jk], 0.0, 1.0)
+        r = aq - t[:, None] * poly.ab[jk]
+        d2 = jnp.sum(r * r, axis=1)
+        best = d2 if best is None else jnp.minimum(best, d2)
+    return jnp.sqrt(best)
