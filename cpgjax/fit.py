@@ -64,6 +64,7 @@ class FitConfig(NamedTuple):
     forward_weight: float = 30.0  # forward-map loss weight: a faithful f1 keeps f2 simple
     # Closed-loop refinement, run only when a displaced-start check fails after the open-loop fit.
     refine_steps: int = 450  # Adam steps through rollouts; 0 turns refinement (and its check) off
+    refine_short: int = 90  # steps of a first, short attempt where few starts fail (REFINE_SHORT_FROM); 0: none
     refine_check: int = 200  # displaced starts (2-5 % of size) in the check that decides on refining
     refine_batch: int = 128  # displaced starts rolled out per step
     refine_lo: float = 0.02  # smallest start displacement, fraction of the cycle size
@@ -268,19 +269,43 @@ def closed_loop_loss(pr: _Problem, cfg: FitConfig, poly, mp, x0, i_on):
     return l_disp + cfg.refine_anchor * l_on
 
 
-REFINE_ATTEMPTS = (1.0, 0.5)  # learning-rate scales of the refinement's attempts
+REFINE_ATTEMPTS = (1.0, 0.5)  # learning-rate scales of the full-length attempts (after the short one)
 REFINE_VERTICES = 256  # the refinement's distance polyline, padded to a fixed size (one compilation per fit)
 
 
+def refine_lengths(cfg: FitConfig) -> tuple[int, int]:
+    """(short attempt's steps or 0, steps per compiled segment): segments divide both lengths."""
+    import math
+
+    short = min(max(cfg.refine_short, 0), cfg.refine_steps)
+    return short, math.gcd(cfg.refine_steps, short) if short else cfg.refine_steps
+
+
+def refine_lr(step, total, peak):
+    """Linear warm-up over a tenth of ``total`` steps, then cosine decay to peak / 10 (as optax's
+    warmup_cosine_decay_schedule, with ``total`` traced, so one compiled segment serves any length)."""
+    total = jnp.asarray(total, jnp.float32)
+    warm = jnp.maximum(1.0, jnp.floor(total / 10))
+    step = jnp.asarray(step, jnp.float32)
+    frac = jnp.clip((step - warm) / jnp.maximum(total - warm, 1.0), 0.0, 1.0)
+    end = 0.1 * peak
+    return jnp.where(step < warm, peak * step / warm, end + (peak - end) * 0.5 * (1 + jnp.cos(np.pi * frac)))
+
+
+def _refine_tx():
+    return optax.chain(optax.clip_by_global_norm(1.0), optax.scale_by_adam())
+
+
 def refine_program(pr: _Problem, cfg: FitConfig, maps):
-    """The refinement loop, compiled: (maps, key, poly, lr_scale) -> (maps, [first, last] mean losses).
+    """One compiled segment of the refinement loop:
+    (maps, adam state, key, poly, lr_scale, first step, total steps) -> (maps, adam state, losses [seg, 2]).
 
-    ``maps`` gives only the structure; ``poly`` is a Polyline of REFINE_VERTICES vertices."""
-    n = cfg.refine_steps
-    sched = optax.warmup_cosine_decay_schedule(0.0, cfg.refine_lr, max(1, n // 10), n, cfg.refine_lr * 0.1)
-    tx = optax.chain(optax.clip_by_global_norm(1.0), optax.adam(sched))
+    ``maps`` gives only the structure; ``poly`` is a Polyline of REFINE_VERTICES vertices. An
+    attempt of n steps runs n / seg segments, its state carried from one to the next."""
+    seg = refine_lengths(cfg)[1]
+    tx = _refine_tx()
 
-    def run(mp, key, poly, lr_scale):
+    def run(mp, st, key, poly, lr_scale, t0, total):
         def loss_fn(m, k):
             k_x, k_t, k_on = jax.random.split(k, 3)
             x0 = displaced(k_x, pr.tb, cfg.refine_batch, cfg.refine_lo * pr.size, cfg.refine_hi * pr.size)
@@ -289,16 +314,16 @@ def refine_program(pr: _Problem, cfg: FitConfig, maps):
             lt = tube_loss(pr, cfg, m, sample(k_t, pr.tb, cfg.batch, cfg, pr.base_radius))
             return lc + cfg.refine_weight * lt, jnp.stack([lc, lt])
 
-        def body(carry, k):
+        def body(carry, xs):
             mp, st = carry
+            k, i = xs
             (_, lc), g = jax.value_and_grad(loss_fn, has_aux=True)(mp, k)
             u, st = tx.update(g, st, mp)
-            u = jax.tree_util.tree_map(lambda a: a * lr_scale, u)  # Adam's steps scale with the learning rate
-            return (optax.apply_updates(mp, u), st), lc
+            lr = refine_lr(t0 + i, total, cfg.refine_lr) * lr_scale
+            return (jax.tree_util.tree_map(lambda p, d: p - lr * d, mp, u), st), lc
 
-        (mp, _), lcs = jax.lax.scan(body, (mp, tx.init(mp)), jax.random.split(key, n))
-        k10 = max(1, n // 10)
-        return mp, jnp.mean(lcs[:k10], 0), jnp.mean(lcs[-k10:], 0)
+        (mp, st), lcs = jax.lax.scan(body, (mp, st), (jax.random.split(key, seg), jnp.arange(seg)))
+        return mp, st, lcs
 
     from cpgjax.basin.reference import Polyline
 
@@ -306,42 +331,60 @@ def refine_program(pr: _Problem, cfg: FitConfig, maps):
     f32 = lambda *shape: jax.ShapeDtypeStruct(shape, jnp.float32)  # noqa: E731
     poly = Polyline(a=f32(REFINE_VERTICES, d), ab=f32(REFINE_VERTICES, d), inv_len2=f32(REFINE_VERTICES),
                     phase=f32(REFINE_VERTICES))
-    abstract = jax.tree_util.tree_map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype), maps)
-    return jax.jit(run).lower(abstract, jax.ShapeDtypeStruct((2,), jnp.uint32), poly,
-                              jax.ShapeDtypeStruct((), jnp.float32)).compile()
+    abstract = lambda t: jax.tree_util.tree_map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype), t)  # noqa: E731
+    scalar = jax.ShapeDtypeStruct((), jnp.float32)
+    return jax.jit(run).lower(abstract(maps), abstract(tx.init(maps)), jax.ShapeDtypeStruct((2,), jnp.uint32), poly,
+                              scalar, scalar, scalar).compile()
 
 
-def refine(key, pr: _Problem, cfg: FitConfig, maps, learned: np.ndarray, program=None, lr_scale: float = 1.0):
+def refine(key, pr: _Problem, cfg: FitConfig, maps, learned: np.ndarray, program=None, lr_scale: float = 1.0,
+           steps: int | None = None):
     """Closed-loop refinement of both maps: Adam on closed_loop_loss + refine_weight * tube_loss.
 
     Distances are to ``learned`` [n, D], the open-loop fit's limit cycle in normalised units (what
     the report's recovery measures), so the rollout term asks only for attraction and the cycle's
     shape and period stay with the tube-flow term. Each step draws refine_batch fresh displaced
-    starts and a quarter as many on the cycle (the phase anchor). ``program``: ``refine_program``'s
-    result, if compiled ahead. Returns (maps, mean [closed-loop, tube-flow] loss over the first and
-    last 10 % of the steps)."""
+    starts and a quarter as many on the cycle (the phase anchor). ``steps`` (default
+    cfg.refine_steps, a multiple of the program's segment) is the attempt's length; the learning
+    rate warms up and decays over it. ``program``: ``refine_program``'s result, if compiled
+    ahead. Returns (maps, mean [closed-loop, tube-flow] loss over the first and last 10 % of the
+    steps)."""
     from cpgjax.basin.reference import coarse_polyline
 
+    steps = cfg.refine_steps if steps is None else steps
+    seg = refine_lengths(cfg)[1]
+    if steps % seg:
+        raise ValueError(f"refinement of {steps} steps is not a whole number of {seg}-step segments")
     poly = coarse_polyline(np.asarray(learned, np.float64), 0.001 * pr.size, max_points=REFINE_VERTICES,
                            pad_to=REFINE_VERTICES)
     program = refine_program(pr, cfg, maps) if program is None else program
-    mp, first, last = program(maps, jnp.asarray(key, jnp.uint32), poly, jnp.float32(lr_scale))
-    return mp, (first.tolist(), last.tolist())
+    mp, st, losses = maps, _refine_tx().init(maps), []
+    key = jnp.asarray(key, jnp.uint32)
+    for i in range(steps // seg):
+        mp, st, lc = program(mp, st, jax.random.fold_in(key, i), poly, jnp.float32(lr_scale), jnp.float32(i * seg),
+                             jnp.float32(steps))
+        losses.append(lc)
+    lcs = np.concatenate([np.asarray(x) for x in losses])
+    k10 = max(1, steps // 10)
+    return mp, (lcs[:k10].mean(0).tolist(), lcs[-k10:].mean(0).tolist())
 
 
 REFINE_MAX_NRMSE = 0.004  # a refined cycle further than this from the demo's (of size) is not kept
+REFINE_MEDIAN = 0.10  # attempts stop once every check start recovers with this median (periods) or less
+REFINE_SHORT_FROM = 0.95  # the short attempt runs only where at least this fraction recovers open-loop
 
 
 def _recovery_check(model: Model, cfg: FitConfig, key):
     """The report's recovery sweep on cfg.refine_check displaced starts: (recovered fraction,
-    the learned cycle [512, D] in normalised units, its orbital nRMSE against the demo cycle)."""
+    median recovery time in periods, the learned cycle [512, D] in normalised units, its orbital
+    nRMSE against the demo cycle)."""
     from cpgjax import basin, report
 
     model_n = report.normalised(model)
     rec = report.recovery(model_n, cfg.refine_check, key)
     learned = basin.reference_cycle(model_n)
     in_units = learned * np.asarray(model.params.scale) + np.asarray(model.params.center)  # as the report measures it
-    return rec["recovered_fraction"], learned, report.orbital_error(model, in_units)["orbital_nrmse"]
+    return rec["recovered_fraction"], rec["median"], learned, report.orbital_error(model, in_units)["orbital_nrmse"]
 
 
 def model_builder(c, band: margins.Band, osc, base_params, dt_base, contraction, center, scale):
@@ -385,7 +428,7 @@ def fit_cycle(cycle_fit: demonstration.CycleFit, rate: float, *, config: FitConf
     make_model = model_builder(c, band, osc, base_params, dt_base, contraction, center, scale)
     ahead = _Ahead(pr, cfg, make_model)
     maps, loss = train(key, pr, cfg)
-    ahead.join()
+    ahead.wait("period")
     if not np.isfinite(loss):
         raise InputError(f"{name}: training diverged (loss {loss}); try another --seed or a smaller learning rate")
     meta = {
@@ -396,30 +439,37 @@ def fit_cycle(cycle_fit: demonstration.CycleFit, rate: float, *, config: FitConf
     model = _rescaled(make_model(maps, 2 * np.pi / c.period, meta), name)
     meta["info"]["refine"] = None
     if cfg.refine_steps > 0:
-        model = _refined(model, pr, cfg, maps, jax.random.fold_in(key, 1), name, ahead.program)
+        model = _refined(model, pr, cfg, maps, jax.random.fold_in(key, 1), name, ahead)
     return FitResult(model=model, cycle_fit=cycle_fit, loss=loss, seconds=time.perf_counter() - t0)
 
 
-def _refined(model: Model, pr: _Problem, cfg: FitConfig, maps, key, name: str, program=None) -> Model:
+def _refined(model: Model, pr: _Problem, cfg: FitConfig, maps, key, name: str, ahead=None) -> Model:
     """Refine on the closed loop only where the open-loop fit leaves displaced starts behind, and
-    keep the refined maps only if more of the same check's starts then recover."""
+    keep the refined maps only if more of the same check's starts then recover. ``ahead``: the
+    _Ahead compiling the check and the refinement program, if any."""
     k_check, k_refine = jax.random.split(key)
-    before, learned, nrmse = _recovery_check(model, cfg, k_check)
+    if ahead is not None:
+        ahead.wait("check")
+    before, median, learned, nrmse = _recovery_check(model, cfg, k_check)
     if before == 1.0:
         return model
     t0 = time.perf_counter()
     info = {"recovered_before": before, "recovered_after": None, "kept": False, "attempts": [], "nrmse_before": nrmse}
     # Rollouts can buy attraction by bending the cycle: a candidate must keep the demo's shape.
     max_nrmse = max(REFINE_MAX_NRMSE, nrmse)
-    best = before
+    best = (before, -median)  # more starts recovered, then faster
+    program = ahead.wait("refine") if ahead is not None else None
     if program is None:
         program = refine_program(pr, cfg, maps)
-    # Adam through rollouts can diverge from a poor start; a second attempt at half the step
-    # size (another key, the same compiled loop) runs only if the first did not reach 100 %.
-    for attempt, lr_scale in enumerate(REFINE_ATTEMPTS):
+    # Where few starts fail, a short attempt usually brings them back. Adam through rollouts can
+    # diverge from a poor start; full-length attempts, the second at half the step size (another
+    # key, the same compiled segments), run only while no attempt has reached 100 %.
+    short = refine_lengths(cfg)[0] if before >= REFINE_SHORT_FROM else 0
+    plan = ([(short, 1.0)] if short else []) + [(cfg.refine_steps, s) for s in REFINE_ATTEMPTS]
+    for attempt, (steps, lr_scale) in enumerate(plan):
         k = k_refine if attempt == 0 else jax.random.fold_in(k_refine, attempt)
-        new_maps, (first, last) = refine(k, pr, cfg, maps, learned, program, lr_scale)
-        rec = {"lr_scale": lr_scale, "loss_first": first, "loss_last": last, "recovered": None}
+        new_maps, (first, last) = refine(k, pr, cfg, maps, learned, program, lr_scale, steps)
+        rec = {"steps": steps, "lr_scale": lr_scale, "loss_first": first, "loss_last": last, "recovered": None}
         info["attempts"].append(rec)
         if not all(np.all(np.isfinite(np.asarray(a))) for a in jax.tree_util.tree_leaves(new_maps)):
             continue
@@ -428,13 +478,13 @@ def _refined(model: Model, pr: _Problem, cfg: FitConfig, maps, key, name: str, p
             candidate = _rescaled(model._replace(params=model.params.replace(
                 forward=new_maps["forward"], backward=new_maps["backward"], omega=omega),
                 meta=copy.deepcopy(model.meta)), name)
-            rec["recovered"], _, rec["nrmse"] = _recovery_check(candidate, cfg, k_check)
+            rec["recovered"], rec["median"], _, rec["nrmse"] = _recovery_check(candidate, cfg, k_check)
         except InputError:
             continue
-        if rec["recovered"] > best and rec["nrmse"] <= max_nrmse:
-            best, kept_model = rec["recovered"], candidate
-            info.update(recovered_after=best, kept=True)
-        if best == 1.0:
+        if (rec["recovered"], -rec["median"]) > best and rec["nrmse"] <= max_nrmse:
+            best, kept_model = (rec["recovered"], -rec["median"]), candidate
+            info.update(recovered_after=rec["recovered"], kept=True, kept_attempt=attempt)
+        if best[0] == 1.0 and -best[1] <= REFINE_MEDIAN:
             break
     if info["kept"]:
         model = kept_model
@@ -445,14 +495,19 @@ def _refined(model: Model, pr: _Problem, cfg: FitConfig, maps, key, name: str, p
 
 class _Ahead:
     """Compiles, on a background thread, what the fit runs after training, for a stand-in CPG
-    with the fitted one's structure (untrained maps): the period's rollout, the recovery check's
-    sweep and the refinement loop. An optimisation only: whatever fails here compiles later."""
+    with the fitted one's structure (untrained maps), in the order the fit needs it: the period's
+    rollout, the recovery check's sweep, the refinement program. ``wait(piece)`` blocks only until
+    that piece is compiled (a fit that needs no refinement does not wait for its program). An
+    optimisation only: whatever fails here compiles later, where it is needed."""
+
+    PIECES = ("period", "check", "refine")
 
     def __init__(self, pr: _Problem, cfg: FitConfig, make_model):
         import threading
 
         self.pr, self.cfg, self.program, self.stand_in = pr, cfg, None, None
         self._make_model = make_model  # (maps, omega, meta) -> Model, as the fit builds its own
+        self._done = {p: threading.Event() for p in self.PIECES}
         self._thread = threading.Thread(target=self._run, name="cpgjax-fit-compile", daemon=True)
         self._thread.start()
 
@@ -465,12 +520,22 @@ class _Ahead:
             self.maps = {"forward": mlp.zeros(d, d, self.cfg.width), "backward": mlp.zeros(d, d, self.cfg.width)}
             self.stand_in = self._make_model(self.maps, 1.0, {})
             reference.warm_up(self.stand_in.params, self.stand_in.dim)
+            self._done["period"].set()
             if self.cfg.refine_steps > 0:
                 m = report.normalised(self.stand_in)
                 engine.warm_up(m, self.cfg.refine_check, **report.RECOVERY_SWEEP, duration=3 * m.period)
+                self._done["check"].set()
                 self.program = refine_program(self.pr, self.cfg, self.maps)
         except Exception:  # noqa: BLE001 - compiled again where it is needed
             pass
+        finally:
+            for e in self._done.values():
+                e.set()
+
+    def wait(self, piece: str):
+        """Block until ``piece`` is compiled (or given up); returns the refinement program for "refine"."""
+        self._done[piece].wait()
+        return self.program if piece == "refine" else None
 
     def join(self):
         self._thread.join()

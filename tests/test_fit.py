@@ -80,7 +80,9 @@ def test_closed_loop_refinement_recovers_displaced_starts():
     assert info is not None and info["recovered_before"] < 1.0, info  # the case does fail open-loop
     assert info["kept"] and info["recovered_after"] == 1.0, info
     # The fit's own shape measure of the kept attempt is the report's (same units, same cycle).
-    kept = [a for a in info["attempts"] if a["recovered"] == info["recovered_after"]][-1]
+    kept = info["attempts"][info["kept_attempt"]]
+    assert kept["recovered"] == 1.0 and kept["median"] <= fit.REFINE_MEDIAN, info
+    assert info["attempts"][0]["steps"] == fit.default_config().refine_short  # the short attempt comes first
     assert kept["nrmse"] <= max(fit.REFINE_MAX_NRMSE, info["nrmse_before"]), info
     rep = report.check(res.model, grid=32, n_tube=256, n_recovery=200)
     np.testing.assert_allclose(kept["nrmse"], rep["orbital_nrmse"], rtol=0.02)
@@ -112,8 +114,9 @@ def test_compile_ahead_prepares_the_refinement_and_the_check():
     pr = fit._problem(band, osc, bp, cfg, t_base / 200, 2 * np.pi / t_base)
     make_model = fit.model_builder(cf.cycle, band, osc, bp, t_base / 200, 2 * np.pi / t_base, center, scale)
     ahead = fit._Ahead(pr, cfg, make_model)
-    ahead.join()
-    assert ahead.program is not None
+    assert ahead.wait("period") is None and ahead.stand_in is not None
+    program = ahead.wait("refine")  # the last piece: everything is compiled once it is
+    assert program is not None and program is ahead.program
     m = report.normalised(ahead.stand_in)
     st = engine._setup(m, cfg.refine_check, duration=3 * m.period, **report.RECOVERY_SWEEP)
     assert st.run._cache_size() >= 1
