@@ -427,19 +427,22 @@ def fit_cycle(cycle_fit: demonstration.CycleFit, rate: float, *, config: FitConf
     # only: compile it on another thread while the maps train (hides ~7 s on 2 cores).
     make_model = model_builder(c, band, osc, base_params, dt_base, contraction, center, scale)
     ahead = _Ahead(pr, cfg, make_model)
-    maps, loss = train(key, pr, cfg)
-    ahead.wait("period")
-    if not np.isfinite(loss):
-        raise InputError(f"{name}: training diverged (loss {loss}); try another --seed or a smaller learning rate")
-    meta = {
-        "base": cfg.base, "rate": float(rate),
-        "info": {"config": cfg._asdict(), "seed": int(seed), "loss": loss, "loops": cycle_fit.loops,
-                 "transient_s": cycle_fit.transient_s, "noise": cycle_fit.noise, "harmonics": cycle_fit.harmonics},
-    }
-    model = _rescaled(make_model(maps, 2 * np.pi / c.period, meta), name)
-    meta["info"]["refine"] = None
-    if cfg.refine_steps > 0:
-        model = _refined(model, pr, cfg, maps, jax.random.fold_in(key, 1), name, ahead)
+    try:  # a process must not exit while that thread is inside XLA: stop it, or let it finish
+        maps, loss = train(key, pr, cfg)
+        ahead.wait("period")
+        if not np.isfinite(loss):
+            raise InputError(f"{name}: training diverged (loss {loss}); try another --seed or a smaller learning rate")
+        meta = {
+            "base": cfg.base, "rate": float(rate),
+            "info": {"config": cfg._asdict(), "seed": int(seed), "loss": loss, "loops": cycle_fit.loops,
+                     "transient_s": cycle_fit.transient_s, "noise": cycle_fit.noise, "harmonics": cycle_fit.harmonics},
+        }
+        model = _rescaled(make_model(maps, 2 * np.pi / c.period, meta), name)
+        meta["info"]["refine"] = None
+        if cfg.refine_steps > 0:
+            model = _refined(model, pr, cfg, maps, jax.random.fold_in(key, 1), name, ahead)
+    finally:
+        ahead.close()
     return FitResult(model=model, cycle_fit=cycle_fit, loss=loss, seconds=time.perf_counter() - t0)
 
 
@@ -452,6 +455,8 @@ def _refined(model: Model, pr: _Problem, cfg: FitConfig, maps, key, name: str, a
         ahead.wait("check")
     before, median, learned, nrmse = _recovery_check(model, cfg, k_check)
     if before == 1.0:
+        if ahead is not None:
+            ahead.cancel()  # the refinement program is not needed: don't start compiling it
         return model
     t0 = time.perf_counter()
     info = {"recovered_before": before, "recovered_after": None, "kept": False, "attempts": [], "nrmse_before": nrmse}
@@ -508,6 +513,7 @@ class _Ahead:
         self.pr, self.cfg, self.program, self.stand_in = pr, cfg, None, None
         self._make_model = make_model  # (maps, omega, meta) -> Model, as the fit builds its own
         self._done = {p: threading.Event() for p in self.PIECES}
+        self._cancel = threading.Event()
         self._thread = threading.Thread(target=self._run, name="cpgjax-fit-compile", daemon=True)
         self._thread.start()
 
@@ -521,11 +527,12 @@ class _Ahead:
             self.stand_in = self._make_model(self.maps, 1.0, {})
             reference.warm_up(self.stand_in.params, self.stand_in.dim)
             self._done["period"].set()
-            if self.cfg.refine_steps > 0:
+            if self.cfg.refine_steps > 0 and not self._cancel.is_set():
                 m = report.normalised(self.stand_in)
                 engine.warm_up(m, self.cfg.refine_check, **report.RECOVERY_SWEEP, duration=3 * m.period)
                 self._done["check"].set()
-                self.program = refine_program(self.pr, self.cfg, self.maps)
+                if not self._cancel.is_set():
+                    self.program = refine_program(self.pr, self.cfg, self.maps)
         except Exception:  # noqa: BLE001 - compiled again where it is needed
             pass
         finally:
@@ -536,6 +543,15 @@ class _Ahead:
         """Block until ``piece`` is compiled (or given up); returns the refinement program for "refine"."""
         self._done[piece].wait()
         return self.program if piece == "refine" else None
+
+    def cancel(self):
+        """Skip the pieces not started yet."""
+        self._cancel.set()
+
+    def close(self):
+        """Skip the pieces not started yet and wait for the one in progress."""
+        self.cancel()
+        self._thread.join()
 
     def join(self):
         self._thread.join()

@@ -76,6 +76,10 @@ def test_closed_loop_refinement_recovers_displaced_starts():
 
     demo = iflow_demo("Drums", 3)
     res = fit.fit(demo, 100.0, name="Drums3")
+    import threading
+
+    # The compile-ahead thread is done when fit returns: a process exiting under it would abort.
+    assert not any(t.name == "cpgjax-fit-compile" and t.is_alive() for t in threading.enumerate())
     info = res.model.meta["info"]["refine"]
     assert info is not None and info["recovered_before"] < 1.0, info  # the case does fail open-loop
     assert info["kept"] and info["recovered_after"] == 1.0, info
@@ -113,6 +117,10 @@ def test_compile_ahead_prepares_the_refinement_and_the_check():
     t_base = osc.period(bp)
     pr = fit._problem(band, osc, bp, cfg, t_base / 200, 2 * np.pi / t_base)
     make_model = fit.model_builder(cf.cycle, band, osc, bp, t_base / 200, 2 * np.pi / t_base, center, scale)
+    early = fit._Ahead(pr, cfg, make_model)
+    early.cancel()  # at once: the pieces not yet started are skipped, and close() returns
+    early.close()
+    assert not early._thread.is_alive() and early.wait("refine") is None
     ahead = fit._Ahead(pr, cfg, make_model)
     assert ahead.wait("period") is None and ahead.stand_in is not None
     program = ahead.wait("refine")  # the last piece: everything is compiled once it is
