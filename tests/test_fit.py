@@ -137,3 +137,18 @@ def test_compile_ahead_prepares_the_refinement_and_the_check():
     assert np.all(np.isfinite(first + last))
     changed = jax.tree_util.tree_map(lambda a, b: bool(np.any(np.asarray(a) != np.asarray(b))), out, maps)
     assert all(jax.tree_util.tree_leaves(changed))
+
+
+def test_refinement_schedule_is_optax_warmup_cosine():
+    """The traced schedule that lets one compiled segment serve attempts of any length follows
+    optax's warmup_cosine_decay_schedule (warm-up over a tenth, decay to a tenth of the peak)."""
+    import optax
+
+    for total in (90, 450, 3):
+        ref = optax.warmup_cosine_decay_schedule(0.0, 1e-3, max(1, total // 10), total, 1e-4)
+        steps = np.arange(total)
+        np.testing.assert_allclose(np.asarray(fit.refine_lr(steps, total, 1e-3)), np.asarray(ref(steps)), rtol=1e-5,
+                                   atol=1e-9)
+    assert fit.refine_lengths(fit.default_config()) == (90, 90)
+    assert fit.refine_lengths(fit.default_config(refine_steps=3)) == (3, 3)
+    assert fit.refine_lengths(fit.default_config(refine_short=0)) == (0, 450)
