@@ -26,8 +26,10 @@ beyond the training zone can point outward), a short closed-loop refinement
 follows (``refine``): Adam on both maps through RK4 rollouts from displaced
 starts, penalising distance to the learned cycle above a decaying envelope,
 with on-cycle rollouts anchored to the cycle's phase and the tube-flow loss as
-regularisers. The refined maps are kept only if more of the check's starts
-recover.
+regularisers. A 90-step attempt comes first where few starts fail, then
+450-step attempts at the full and half step size while the check still falls
+short. Refined maps are kept only if more of the check's starts recover (then:
+faster) and the cycle stays within REFINE_MAX_NRMSE of the demo's.
 """
 from __future__ import annotations
 
