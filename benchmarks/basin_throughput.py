@@ -221,13 +221,13 @@ for width in args.widths:
         # Kernel variants: (precision, starts per program or None for the default, warps, tanh).
         # First the tanh forms and GEMM splittings at the default shape, then other shapes
         # for the fastest float32-accurate one ("tf32" is one TF32 pass: a speed bound only).
-        def kernel(prec, blk, warps, tanh, layers="fma"):
-            key = f"pallas_{prec}_{tanh}" + ("" if layers == "fma" else f"_{layers}") + ("" if blk is None else f"_b{blk}_w{warps}")
-            opts = (("precision", prec), ("num_warps", warps), ("tanh", tanh), ("layers", layers)) + (() if blk is None else (("block", blk),))
+        def kernel(prec, blk, warps, tanh):
+            key = f"pallas_{prec}_{tanh}" + ("" if blk is None else f"_b{blk}_w{warps}")
+            opts = (("precision", prec), ("num_warps", warps), ("tanh", tanh)) + (() if blk is None else (("block", blk),))
             try:
                 r = engine._runner("pallas", cpg.vector_field, "euler", plan, devs[:1], opts)
                 err, frac = agree(r(*a, q0)[0])
-                res[key] = row(f"Pallas ({prec}, {tanh}, {layers}, block {blk or 'default'}, {warps} warps)", timed(lambda: r(*a, q0)),
+                res[key] = row(f"Pallas ({prec}, {tanh}, block {blk or 'default'}, {warps} warps)", timed(lambda: r(*a, q0)),
                                N, S, fl, f"max|dq| vs reference {err:.1e}, {100 * frac:.2f} % within 1e-3")
                 res[key].update(max_abs_err=err, within_1e3=frac, options=dict(opts))
             except Exception as e:  # report and go on: the other figures still count
@@ -239,12 +239,10 @@ for width in args.widths:
         # 2.5-3.5x slower than libdevice's tanh at width 64 (Triton's IEEE division): --all-kernels.
         # "mufu" is the exp form as inline PTX (ex2/rcp.approx), no IEEE division; "approx" is
         # tanh.approx.f32 (TF32-like error) and, like one TF32 pass, only a speed bound.
-        # "mma" runs the D-wide first and last layers as 16-wide dots on the tensor cores too.
-        configs = [("tf32x3", None, 4, t, lay) for lay in ("fma", "mma") for t in ("libdevice", "mufu")]
-        configs += [("tf32x3", None, 4, "approx", "mma"), ("tf32", None, 4, "mufu", "mma")]
+        configs = [("tf32x3", None, 4, t) for t in ("libdevice", "mufu", "approx")]
+        configs += [("tf32", None, 4, t) for t in ("libdevice", "mufu", "approx")]
         if args.all_kernels:
             configs += [("tf32x3", None, 4, t) for t in ("exp", "rational")] + [("tf32x3split", None, 4, "exp")]
-            configs += [("tf32x3", None, 4, "approx"), ("tf32", None, 4, "libdevice"), ("tf32", None, 4, "mufu")]
         if args.with_highest:
             configs.append(("highest", None, 4, "libdevice"))
         for c in configs:
@@ -258,7 +256,7 @@ for width in args.widths:
             # won at width 64; 16-32 starts or 1, 2, 8 warps ran 0.56-1.33 G/s, 128 starts 1.85-2.04.
             shapes = [(32, 2), (64, 8), (128, 8)]
             for blk, warps in shapes:
-                kernel(best["precision"], blk, warps, best["tanh"], best["layers"])
+                kernel(best["precision"], blk, warps, best["tanh"])
             ok = [v for k, v in res.items() if k.startswith("pallas_") and "error" not in v and v["within_1e3"] == 1.0
                   and v["options"]["precision"] != "tf32" and v["options"]["tanh"] != "approx"]
             res["pallas_best"] = max(ok, key=lambda v: v["steps_per_s"])

@@ -43,31 +43,29 @@ def test_auto_backend_and_custom_field():
     assert basin.sweep(m, s, duration=0.05, field=hopf_in_s).backend == "reference"
 
 
-@pytest.mark.parametrize("precision,method,tanh,layers", [
-    ("tf32x3", "euler", "libdevice", "fma"), ("highest", "rk4", "rational", "fma"), ("tf32x3split", "euler", "exp", "fma"),
-    ("tf32x3", "euler", "mufu", "fma"), ("tf32", "euler", "approx", "fma"), ("tf32x3", "euler", "libdevice", "mma"),
-    ("highest", "rk4", "mufu", "mma")])
-def test_kernel_lowers_to_triton(precision, method, tanh, layers):
+@pytest.mark.parametrize("precision,method,tanh", [("tf32x3", "euler", "libdevice"), ("highest", "rk4", "rational"),
+                                                  ("tf32x3split", "euler", "exp"), ("tf32x3", "euler", "mufu"),
+                                                  ("tf32", "euler", "approx")])
+def test_kernel_lowers_to_triton(precision, method, tanh):
     """The GPU kernel's Triton lowering runs here (no GPU needed); compiling it to PTX needs the GPU."""
     m = circle_model(width=64)
     plan = engine.make_plan(1.0, 1.0, 1 / 200, 0.5)
     poly = ref_mod.coarse_polyline(cyc.sample(m.cycle, 512), 0.03)
-    run = kernels.chunk_fn(method, plan, precision=precision, interpret=False, platform="gpu", tanh=tanh, layers=layers)
+    run = kernels.chunk_fn(method, plan, precision=precision, interpret=False, platform="gpu", tanh=tanh)
     exp = jax.export.export(jax.jit(run), platforms=["cuda"],
                             disabled_checks=[jax.export.DisabledSafetyCheck.custom_call("__gpu$xla.gpu.triton")])
     out = exp(ref_mod.as_f32(m.params), poly, jnp.float32(0.03), jnp.float32(0.005), jnp.zeros((1024, 2), jnp.float32))
     assert "xla.gpu.triton" in out.mlir_module()
 
 
-@pytest.mark.parametrize("precision,tanh,layers", [("tf32x3split", "exp", "fma"), ("tf32x3", "rational", "fma"),
-                                                  ("tf32x3", "mufu", "fma"), ("tf32x3", "libdevice", "mma")])
-def test_kernel_variants_agree_in_interpret_mode(precision, tanh, layers):
+@pytest.mark.parametrize("precision,tanh", [("tf32x3split", "exp"), ("tf32x3", "rational"), ("tf32x3", "mufu")])
+def test_kernel_variants_agree_in_interpret_mode(precision, tanh):
     """The kernel's tanh forms and its written-out tf32x3 give the reference's states (interpret mode)."""
     m = circle_model(width=16)
     kw = dict(duration=0.3, tol=0.05)
     starts = basin.box_starts(m, 48, key=3)
     a = basin.sweep(m, starts, backend="reference", **kw)
-    b = basin.sweep(m, starts, backend="pallas", chunk=64, options={"precision": precision, "tanh": tanh, "layers": layers}, **kw)
+    b = basin.sweep(m, starts, backend="pallas", chunk=64, options={"precision": precision, "tanh": tanh}, **kw)
     _agree(a, b)
 
 
@@ -75,11 +73,6 @@ def test_kernel_rejects_unknown_options():
     m = circle_model(width=16)
     with pytest.raises(ValueError, match="tanh"):
         basin.sweep(m, basin.box_starts(m, 8, key=0), backend="pallas", duration=0.05, options={"tanh": "fast"})
-    with pytest.raises(ValueError, match="layers"):
-        basin.sweep(m, basin.box_starts(m, 8, key=0), backend="pallas", duration=0.05, options={"layers": "gemm"})
-    with pytest.raises(ValueError, match="tf32x3split"):
-        basin.sweep(m, basin.box_starts(m, 8, key=0), backend="pallas", duration=0.05,
-                    options={"layers": "mma", "precision": "tf32x3split"})
 
 
 # --- CPU fast path: rational tanh and the column-layout rollout ------------------------------------

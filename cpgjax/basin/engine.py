@@ -209,7 +209,7 @@ def sweep(model, starts, *, duration: float | None = None, dt: float | None = No
     defaults to ``model.params``); ``devices`` defaults to every local device;
     ``chunk`` is the number of starts in flight at once (all devices together);
     ``options`` go to the fused backend (xla: ``tile``; pallas: ``block``, ``tanh``,
-    ``precision`` = "tf32x3" | "tf32x3split" | "highest" | "tf32", ``num_warps``, ``layers`` = "fma" | "mma").
+    ``precision`` = "tf32x3" | "tf32x3split" | "highest" | "tf32", ``num_warps``).
     """
     t0 = time.perf_counter()
     starts = np.asarray(starts)

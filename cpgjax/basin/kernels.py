@@ -28,11 +28,6 @@ rcp.approx on the special-function unit; absolute error a few float32 ulps of 1,
 like the others) or ``"approx"`` (PTX tanh.approx.f32, relative error ~2^-11: a
 speed bound, not float32 accuracy).
 
-``layers``: ``"fma"`` (default) runs the D-wide first and last layers as
-broadcast multiply-adds and row reductions on the CUDA cores; ``"mma"`` pads
-them to MMA_K (16) columns and runs them as dots at the hidden GEMMs'
-precision, leaving one 16-wide reduction per output coordinate.
-
 Everything else (the base step, the checkpoint distances) is float32.
 Off GPU the kernel runs in Pallas interpret mode: a correctness check, not a
 fast path (the CPU path is ``fused.xla_chunk``).
@@ -177,28 +172,22 @@ TANHS = {
 }
 
 
-MMA_K = 16  # the D-wide layers padded to this width when they run on the tensor cores (Triton's least dot size)
-
-
-def _pack(params, dt, poly, tol, split=False, mma=False):
+def _pack(params, dt, poly, tol, split=False):
     """Kernel operands: padded, transposed where rows are read one by one.
 
     ``split``: each hidden kernel W goes in as two operands, its TF32 high part
-    and the rest (W - hi), for ``tf32x3split``. ``mma``: the first layer's kernel
-    goes in as [MMA_K, W] and the last one's as [W, MMA_K] (zero padding), for dots.
+    and the rest (W - hi), for ``tf32x3split``.
     """
     fw = fused.fold(params, dt)
     d = params.center.shape[0]
     dp = max(2, _pow2(d))
 
-    def rows(w, n=dp):  # [D, W] -> [n, W], zero rows for padding coordinates
-        return jnp.zeros((n, w.shape[1]), jnp.float32).at[: w.shape[0]].set(w)
+    def rows(w):  # [D, W] -> [DP, W], zero rows for padding coordinates
+        return jnp.zeros((dp, w.shape[1]), jnp.float32).at[: w.shape[0]].set(w)
 
     def net(layers):
         (w0, b0), *hidden, (wl, bl) = layers
         hid = [a for w, b in hidden for a in ((_tf32_hi(w), w - _tf32_hi(w), b) if split else (w, b))]
-        if mma:
-            return [rows(w0, MMA_K), b0] + hid + [rows(wl.T, MMA_K).T], bl
         return [rows(w0), b0] + hid + [rows(wl.T)], bl
 
     n1, bl1 = net(fw.f1)
@@ -217,7 +206,7 @@ def _pack(params, dt, poly, tol, split=False, mma=False):
     return n1, n2, scal, geo, d, dp, mp
 
 
-def _kernel(d, depth1, depth2, mp, method, plan, precision, split, act, base_fn, n_base, mma, *refs):
+def _kernel(d, depth1, depth2, mp, method, plan, precision, split, act, base_fn, n_base, *refs):
     per = 3 if split else 2  # operands per hidden layer
     n1 = 3 + per * (depth1 - 1)
     n2 = 3 + per * (depth2 - 1)
@@ -227,10 +216,10 @@ def _kernel(d, depth1, depth2, mp, method, plan, precision, split, act, base_fn,
     scal_ref, a_ref, ab_ref, inv_ref, qo_ref, far_ref = refs[1 + n1 + n2 :]
 
     def load_net(r, depth):
-        w0 = r[0][...] if mma else [r[0][j, :] for j in range(d)]
+        w0 = [r[0][j, :] for j in range(d)]
         b0 = r[1][...]
         hidden = [tuple(r[2 + per * i + k][...] for k in range(per)) for i in range(depth - 1)]
-        wl = r[-1][...] if mma else [r[-1][j, :] for j in range(d)]
+        wl = [r[-1][j, :] for j in range(d)]
         return w0, b0, hidden, wl
 
     net1, net2 = load_net(r1, depth1), load_net(r2, depth2)
@@ -248,28 +237,15 @@ def _kernel(d, depth1, depth2, mp, method, plan, precision, split, act, base_fn,
         dot = functools.partial(jnp.dot, precision=precision, preferred_element_type=jnp.float32)
         return dot(hi, hi_w) + (dot(hi, lo_w) + dot(lo, hi_w))
 
-    if mma:  # unit rows picking coordinate j out of an MMA_K-wide row, and placing it back
-        lanes = lax.broadcasted_iota(jnp.int32, (1, MMA_K), 1)
-        unit = [(lanes == j).astype(jnp.float32) for j in range(d)]
-
     def apply(net, bl, xs):
         w0, b0, hidden, wl = net
-        if mma:
-            x = xs[0][:, None] * unit[0]
-            for j in range(1, d):
-                x = x + xs[j][:, None] * unit[j]
-            h = act(jnp.dot(x, w0, precision=precision, preferred_element_type=jnp.float32) + b0[None, :])
-        else:
-            h = b0[None, :]
-            for j in range(d):
-                h = h + xs[j][:, None] * w0[j][None, :]
-            h = act(h)
+        h = b0[None, :]
+        for j in range(d):
+            h = h + xs[j][:, None] * w0[j][None, :]
+        h = act(h)
         for layer in hidden:
             b = layer[-1]
             h = act(matmul(h, layer[:-1]) + b[None, :])
-        if mma:
-            out = jnp.dot(h, wl, precision=precision, preferred_element_type=jnp.float32)
-            return [jnp.sum(out * unit[j], axis=1) + bl[j] for j in range(d)]
         return [jnp.sum(h * wl[j][None, :], axis=1) + bl[j] for j in range(d)]
 
     def increment(qs):
@@ -320,12 +296,8 @@ def _kernel(d, depth1, depth2, mp, method, plan, precision, split, act, base_fn,
     far_ref[...] = far
 
 
-LAYERS = ("fma", "mma")
-
-
 def chunk_fn(method: str, plan, block: int | None = None, precision: str | None = None, num_warps: int = 4,
-             interpret: bool | None = None, platform: str | None = None, tanh: str = "libdevice",
-             layers: str = "fma"):
+             interpret: bool | None = None, platform: str | None = None, tanh: str = "libdevice"):
     """(params, poly, tol, dt, q0 [B, D]) -> (q [B, D], far [B]) by one pallas_call.
 
     ``platform`` overrides the default device's platform (to lower for GPU elsewhere).
@@ -340,12 +312,7 @@ def chunk_fn(method: str, plan, block: int | None = None, precision: str | None 
         if tanh not in TANHS:
             raise ValueError(f"unknown kernel tanh {tanh!r}; use one of {', '.join(TANHS)}")
         split = precision == "tf32x3split"
-        if layers not in LAYERS:
-            raise ValueError(f"unknown kernel layers {layers!r}; use one of {', '.join(LAYERS)}")
-        if layers == "mma" and split:
-            raise ValueError("kernel layers 'mma' runs with precision tf32x3, tf32 or highest, not tf32x3split")
-        mma = layers == "mma"
-        n1, n2, scal, geo, d, dp, mp = _pack(params, dt, poly, tol, split, mma)
+        n1, n2, scal, geo, d, dp, mp = _pack(params, dt, poly, tol, split)
         b = q0.shape[0]
         width = max(w.shape[-1] for w in jax.tree_util.tree_leaves((params.forward, params.backward)))
         blk = min(block or default_block(width), max(16, _pow2(b)))
@@ -362,7 +329,7 @@ def chunk_fn(method: str, plan, block: int | None = None, precision: str | None 
         out_specs = [pl.BlockSpec((dp, blk), lambda i: (0, i)), pl.BlockSpec((blk,), lambda i: (i,))]
         base_fn, flat = BASES[params.base.name]
         kern = functools.partial(_kernel, d, len(mlp.layers(params.forward)) - 1, len(mlp.layers(params.backward)) - 1,
-                                 mp, method, plan, prec, split, TANHS[tanh][1 if interp else 0], base_fn, len(flat(params.base_params)), mma)
+                                 mp, method, plan, prec, split, TANHS[tanh][1 if interp else 0], base_fn, len(flat(params.base_params)))
         kwargs = {}
         if on_gpu and not interp:
             from jax.experimental.pallas import triton as pltriton
