@@ -272,6 +272,7 @@ def closed_loop_loss(pr: _Problem, cfg: FitConfig, poly, mp, x0, i_on):
 
 
 REFINE_ATTEMPTS = (1.0, 0.5)  # learning-rate scales of the full-length attempts (after the short one)
+REFINE_ABORT = 5.0  # an attempt whose tube-flow loss grows this much over its first segment's is stopped
 REFINE_VERTICES = 256  # the refinement's distance polyline, padded to a fixed size (one compilation per fit)
 
 
@@ -350,7 +351,8 @@ def refine(key, pr: _Problem, cfg: FitConfig, maps, learned: np.ndarray, program
     cfg.refine_steps, a multiple of the program's segment) is the attempt's length; the learning
     rate warms up and decays over it. ``program``: ``refine_program``'s result, if compiled
     ahead. Returns (maps, mean [closed-loop, tube-flow] loss over the first and last 10 % of the
-    steps)."""
+    steps); maps is None where the attempt diverged (the tube-flow loss of a segment above
+    REFINE_ABORT times the first segment's, or not finite) and was stopped there."""
     from cpgjax.basin.reference import coarse_polyline
 
     steps = cfg.refine_steps if steps is None else steps
@@ -365,8 +367,12 @@ def refine(key, pr: _Problem, cfg: FitConfig, maps, learned: np.ndarray, program
     for i in range(steps // seg):
         mp, st, lc = program(mp, st, jax.random.fold_in(key, i), poly, jnp.float32(lr_scale), jnp.float32(i * seg),
                              jnp.float32(steps))
-        losses.append(lc)
-    lcs = np.concatenate([np.asarray(x) for x in losses])
+        losses.append(np.asarray(lc))
+        tube = losses[-1][:, 1].mean()
+        if not np.isfinite(tube) or tube > REFINE_ABORT * losses[0][:, 1].mean():
+            mp = None  # diverging: the rest of this attempt would only cost time
+            break
+    lcs = np.concatenate(losses)
     k10 = max(1, steps // 10)
     return mp, (lcs[:k10].mean(0).tolist(), lcs[-k10:].mean(0).tolist())
 
@@ -478,6 +484,9 @@ def _refined(model: Model, pr: _Problem, cfg: FitConfig, maps, key, name: str, a
         new_maps, (first, last) = refine(k, pr, cfg, maps, learned, program, lr_scale, steps)
         rec = {"steps": steps, "lr_scale": lr_scale, "loss_first": first, "loss_last": last, "recovered": None}
         info["attempts"].append(rec)
+        if new_maps is None:
+            rec["stopped"] = "diverging"
+            continue
         if not all(np.all(np.isfinite(np.asarray(a))) for a in jax.tree_util.tree_leaves(new_maps)):
             continue
         omega = model.params.omega * model.cycle.period / model.meta["info"]["period_before_scaling"]

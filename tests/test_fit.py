@@ -137,6 +137,13 @@ def test_compile_ahead_prepares_the_refinement_and_the_check():
     assert np.all(np.isfinite(first + last))
     changed = jax.tree_util.tree_map(lambda a, b: bool(np.any(np.asarray(a) != np.asarray(b))), out, maps)
     assert all(jax.tree_util.tree_leaves(changed))
+    # Two segments of the same program; a step size 10^4 too large makes the tube-flow loss explode
+    # in the second, and the attempt stops there (no maps) instead of running on.
+    out, (first, last) = fit.refine(jax.random.PRNGKey(1), pr, cfg, maps, learned, ahead.program, steps=6)
+    assert out is not None
+    out, (first, last) = fit.refine(jax.random.PRNGKey(1), pr, cfg, maps, learned, ahead.program, lr_scale=1e4,
+                                    steps=6)
+    assert out is None and not last[1] <= fit.REFINE_ABORT * first[1], (first, last)
 
 
 def test_refinement_schedule_is_optax_warmup_cosine():
