@@ -274,6 +274,9 @@ def closed_loop_loss(pr: _Problem, cfg: FitConfig, poly, mp, x0, i_on):
 REFINE_ATTEMPTS = (1.0, 0.5)  # learning-rate scales of the full-length attempts (after the short one)
 REFINE_ABORT = 5.0  # an attempt whose tube-flow loss grows this much over its first segment's is stopped
 REFINE_VERTICES = 256  # the refinement's distance polyline, padded to a fixed size (one compilation per fit)
+REFINE_MAX_NRMSE = 0.004  # a refined cycle further than this from the demo's (of size) is not kept
+REFINE_MEDIAN = 0.10  # attempts stop once every check start recovers with this median (periods) or less
+REFINE_SHORT_FROM = 0.95  # the short attempt runs only where at least this fraction recovers open-loop
 
 
 def refine_lengths(cfg: FitConfig) -> tuple[int, int]:
@@ -375,11 +378,6 @@ def refine(key, pr: _Problem, cfg: FitConfig, maps, learned: np.ndarray, program
     lcs = np.concatenate(losses)
     k10 = max(1, steps // 10)
     return mp, (lcs[:k10].mean(0).tolist(), lcs[-k10:].mean(0).tolist())
-
-
-REFINE_MAX_NRMSE = 0.004  # a refined cycle further than this from the demo's (of size) is not kept
-REFINE_MEDIAN = 0.10  # attempts stop once every check start recovers with this median (periods) or less
-REFINE_SHORT_FROM = 0.95  # the short attempt runs only where at least this fraction recovers open-loop
 
 
 def _recovery_check(model: Model, cfg: FitConfig, key):
@@ -562,9 +560,6 @@ class _Ahead:
     def close(self):
         """Skip the pieces not started yet and wait for the one in progress."""
         self.cancel()
-        self._thread.join()
-
-    def join(self):
         self._thread.join()
 
 

@@ -130,7 +130,8 @@ def _tanh_exp(x):
 
 # 1 - 2 / (2^(2x log2 e) + 1) on the special-function unit: two MUFU ops (ex2, rcp,
 # each within ~1 ulp) and three FMA-pipe ops, no branch. Absolute error a few
-# float32 ulps of 1, like libdevice's tanhf, at about a third of its instructions.
+# float32 ulps of 1 everywhere; near x = 0 that is more than libdevice's tanhf,
+# whose error there is relative. H100 sweeps ran 21-29 % faster with it (README).
 # x -> +inf: 2^x = inf, rcp = 0, tanh = 1; x -> -inf: 2^x = 0, tanh = -1 (no NaN).
 _MUFU_TANH_PTX = """{
 .reg .f32 e;
