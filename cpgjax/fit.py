@@ -15,14 +15,18 @@ offset delta = N(phi) s (s scaled by the local half-width, u = s / width):
   (Poincare-Bendixson) and an offset decays as exp(-t / tau); on the cycle
   (u = 0) it is the demo's own velocity, so the period is the demo's. Beyond
   the margins (1 < |u| <= 2.5, within the reach) the inward speed saturates.
+  For D > 2 the tube is as wide as each normal direction allows: a sample's
+  half-width is alpha x the reach along its own normal direction (capped at
+  ``band``), not the worst direction's, so a tight bend or a near pass of
+  another part of the cycle narrows the tube only on that side.
 
 f1 and f2 are trained jointly in one jit-compiled loop: f2's input is f1's
 *output* stepped by the base oscillator, exactly as the CPG evaluates it, so
 f1's residual error cannot bend the closed loop.
 
 Where that open-loop fit leaves some starts displaced 2-5 % of the size
-behind (the report's recovery check fails; narrow 6-D tubes, where the field
-beyond the training zone can point outward), a short closed-loop refinement
+behind (the report's recovery check fails: the field beyond the training zone
+can point outward), a short closed-loop refinement
 follows (``refine``): Adam on both maps through RK4 rollouts from displaced
 starts, penalising distance to the learned cycle above a decaying envelope,
 with on-cycle rollouts anchored to the cycle's phase and the tube-flow loss as
@@ -64,6 +68,7 @@ class FitConfig(NamedTuple):
     n_phase: int = 512  # band table resolution
     base_steps_per_period: int = 200  # dt_base = base period / this
     forward_weight: float = 30.0  # forward-map loss weight: a faithful f1 keeps f2 simple
+    aniso: bool = True  # N-D: a sample's tube half-width follows the reach along its own normal direction (False: the worst direction's)
     # Closed-loop refinement, run only when a displaced-start check fails after the open-loop fit.
     refine_steps: int = 450  # Adam steps through rollouts; 0 turns refinement (and its check) off
     refine_short: int = 90  # steps of a first, short attempt where few starts fail (REFINE_SHORT_FROM); 0: none
@@ -111,6 +116,8 @@ class _Tables(NamedTuple):
     u_out: jax.Array
     base_rho: jax.Array  # [L] rho levels of the base table
     base_pts: jax.Array  # [M, L, 2] base margins at those levels
+    size: float  # bounding-box diagonal of the cycle
+    obstacles: jax.Array  # [M, K, D-1] bisector planes of the directional reach (margins.directional_obstacles)
 
 
 def _tables(band: margins.Band, osc, base_params, cfg: FitConfig) -> _Tables:
@@ -121,7 +128,8 @@ def _tables(band: margins.Band, osc, base_params, cfg: FitConfig) -> _Tables:
     u_out = np.clip(0.9 * band.reach_out / band.outer, 1.0, cfg.outside)
     f32 = lambda a: jnp.asarray(a, jnp.float32)
     return _Tables(f32(band.c), f32(band.dc), f32(band.ddc), f32(band.frame), f32(band.inner), f32(band.outer),
-                   f32(u_in), f32(u_out), f32(levels), f32(pts))
+                   f32(u_in), f32(u_out), f32(levels), f32(pts), float(np.linalg.norm(band.c.max(0) - band.c.min(0))),
+                   f32(band.obstacles))
 
 
 def sample(key, tb: _Tables, n: int, cfg: FitConfig, base_radius: float):
@@ -144,11 +152,17 @@ def sample(key, tb: _Tables, n: int, cfg: FitConfig, base_radius: float):
         nu = jax.random.normal(k_dir, (n, d - 1))
         nu = nu / jnp.linalg.norm(nu, axis=1, keepdims=True)
         r = jax.random.uniform(k_u, (n,))
-        far = 1.0 + jax.random.uniform(k_far, (n,)) * (tb.u_out[i] - 1.0)
+        if cfg.aniso:  # as the 2-D band: alpha x the reach along this normal, capped; zone within 0.9 x the reach
+            reach = margins.directional_reach(tb.obstacles[i], nu, xp=jnp)
+            width = jnp.minimum(cfg.band * tb.size, cfg.alpha * reach)
+            zone = jnp.clip(0.9 * reach / width, 1.0, cfg.outside)
+        else:
+            width, zone = tb.w_out[i], tb.u_out[i]
+        far = 1.0 + jax.random.uniform(k_far, (n,)) * (zone - 1.0)
         r = jnp.where(on_cycle, 0.0, jnp.where(outside, far, r))
         uvec = nu * r[:, None]
         umag = r
-        s = uvec * tb.w_out[i][:, None]
+        s = uvec * width[:, None]
     delta = jnp.einsum("ndk,nk->nd", tb.frame[i], s)
     x = tb.c[i] + delta
     dc, ddc = tb.dc[i], tb.ddc[i]

@@ -14,6 +14,11 @@ half-width is a fraction ``alpha < 1/2`` of the reach, capped at ``band``,
 then smoothed by a min-filter followed by a box filter of the same window
 (never larger than the unsmoothed value). So margins never cross each other
 or the cycle, also in the heart's notch.
+
+For D > 2 the tables' widths are those of the worst normal direction (what
+the report calls the band); training also uses the reach along each normal
+direction (``directional_obstacles``), which is far larger in most
+directions where a tight bend or a near pass narrows the tube on one side.
 """
 from __future__ import annotations
 
@@ -35,6 +40,9 @@ class Band(NamedTuple):
     outer: np.ndarray  # [M] half-width outside (2-D) / tube radius (N-D)
     reach_in: np.ndarray  # [M] reach inside (2-D) / in any normal direction (N-D)
     reach_out: np.ndarray  # [M]
+    # N-D: the tube's reach along each normal direction nu (frame coordinates) is
+    # 1 / max_k (nu . obstacles[i, k]) (D = 2: zeros [M, 1, 1], unused).
+    obstacles: np.ndarray  # [M, K, D-1]
 
 
 def _fractional_power(h: np.ndarray, s: float) -> np.ndarray:
@@ -92,6 +100,46 @@ def tube_reach(c: np.ndarray, t: np.ndarray) -> np.ndarray:
     return r.min(1)
 
 
+OBSTACLES = 64  # bisector planes kept per phase: the reach they give is at most ~10 % long (99 %: < 0.5 %)
+_DIRECTIONS = 1024  # probe directions that pick them
+
+
+def directional_obstacles(c: np.ndarray, frame: np.ndarray, k: int = OBSTACLES, seed: int = 0) -> np.ndarray:
+    """Bisector planes that bound the reach along each normal direction, [M, K, D-1].
+
+    Along nu (unit, frame coordinates) from c_i, c_j becomes nearer than c_i at
+    t = |d_ij|^2 / (2 nu . P_ij) (P_ij: d_ij in frame i), so the reach is
+    1 / max_j nu . a_ij with a_ij = 2 P_ij / |d_ij|^2: the support function of
+    the points a_ij. Only its hull matters: keep the K points that are the
+    maximum for the most of _DIRECTIONS probe directions."""
+    m, d = c.shape
+    rng = np.random.default_rng(seed)
+    dirs = rng.standard_normal((_DIRECTIONS, d - 1))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    out = np.zeros((m, k, d - 1))
+    for lo in range(0, m, 32):
+        i = np.arange(lo, min(m, lo + 32))
+        dd = c[None, :, :] - c[i, None, :]  # [b, M, D]
+        p = np.einsum("bjd,bdk->bjk", dd, frame[i])
+        n2 = np.sum(dd * dd, -1)
+        n2[np.arange(len(i)), i] = np.inf
+        a = 2.0 * p / n2[..., None]
+        score = np.matmul(dirs.astype(np.float32), a.astype(np.float32).transpose(0, 2, 1))  # [b, dirs, M]
+        arg = score.argmax(2)
+        hit = np.take_along_axis(score, arg[..., None], 2)[..., 0] > 0
+        for r in range(len(i)):
+            js, cnt = np.unique(arg[r][hit[r]], return_counts=True)
+            js = js[np.argsort(-cnt, kind="stable")][:k]
+            out[i[r], :len(js)] = a[r, js]
+    return out
+
+
+def directional_reach(obstacles, nu, xp=np):
+    """Reach along unit normal directions nu [N, D-1] at the phases whose obstacles [N, K, D-1] are given."""
+    h = xp.max(xp.sum(nu[:, None, :] * obstacles, axis=2), axis=1)  # a fused loop, not N tiny matmuls
+    return 1.0 / xp.maximum(h, 1e-6)
+
+
 def _smooth_below(w: np.ndarray, window: int) -> np.ndarray:
     """Periodic min-filter then box filter of the same window: smooth and <= w."""
     m = len(w)
@@ -122,8 +170,10 @@ def build(coef_norm: np.ndarray, *, n: int = 512, band: float = 0.12, alpha: flo
             frame = -frame
         n_out = frame[:, :, 0]
         r_out, r_in = reach(c, n_out), reach(c, -n_out)
+        obstacles = np.zeros((n, 1, 1))
     else:
         r_out = r_in = tube_reach(c, t)
+        obstacles = directional_obstacles(c, frame)
     cap = band * size
     window = max(3, n // 32) | 1
     w_out = _smooth_below(np.minimum(cap, alpha * r_out), window)
@@ -135,7 +185,8 @@ def build(coef_norm: np.ndarray, *, n: int = 512, band: float = 0.12, alpha: flo
             f"{name}: the cycle comes within {2 * w_min / alpha / size:.1%} of its size of itself near phase {phase[i]:.2f} rad, "
             "leaving no room for a basin; record a path that keeps its loops apart"
         )
-    return Band(phase=phase, c=c, dc=dc, ddc=ddc, frame=frame, inner=w_in, outer=w_out, reach_in=r_in, reach_out=r_out)
+    return Band(phase=phase, c=c, dc=dc, ddc=ddc, frame=frame, inner=w_in, outer=w_out, reach_in=r_in, reach_out=r_out,
+                obstacles=obstacles)
 
 
 def margin_curves(b: Band):

@@ -71,11 +71,12 @@ def test_displaced_starts_sit_on_the_normals():
 
 @pytest.mark.slow
 def test_closed_loop_refinement_recovers_displaced_starts():
-    """Drums3 (6-D): the open-loop fit leaves a displaced start escaping; refinement brings all back."""
+    """Drums3 (6-D) with the tube as narrow in every normal direction as in its worst one
+    (aniso=False): the open-loop fit leaves displaced starts escaping; refinement brings all back."""
     from tests.conftest import iflow_demo
 
     demo = iflow_demo("Drums", 3)
-    res = fit.fit(demo, 100.0, name="Drums3")
+    res = fit.fit(demo, 100.0, name="Drums3", config=fit.default_config(aniso=False))
     import threading
 
     # The compile-ahead thread is done when fit returns: a process exiting under it would abort.
@@ -94,8 +95,23 @@ def test_closed_loop_refinement_recovers_displaced_starts():
     assert rep["recovery"]["median"] <= 0.10, rep["recovery"]
     assert rep["orbital_nrmse"] <= 0.005 and rep["hausdorff"] <= 0.02, rep
     assert rep["period_error"] <= 0.01, rep["period_error"]
-    off = fit.fit(demo, 100.0, name="Drums3", config=fit.default_config(refine_steps=0)).model
+    off = fit.fit(demo, 100.0, name="Drums3", config=fit.default_config(aniso=False, refine_steps=0)).model
     assert off.meta["info"]["refine"] is None
+
+
+@pytest.mark.slow
+def test_directional_tube_attracts_displaced_starts_open_loop():
+    """Drums4 (6-D): its tube is narrow only towards a tight bend, so with the directional reach
+    the open-loop fit alone brings every displaced start back (no refinement runs)."""
+    from tests.conftest import iflow_demo
+
+    res = fit.fit(iflow_demo("Drums", 4), 100.0, name="Drums4")
+    assert res.model.meta["info"]["refine"] is None
+    rep = report.check(res.model, grid=32, n_tube=256, n_recovery=200)
+    assert rep["recovery"]["recovered_fraction"] == 1.0, rep["recovery"]
+    assert rep["recovery"]["median"] <= 0.10, rep["recovery"]
+    assert rep["orbital_nrmse"] <= 0.005 and rep["hausdorff"] <= 0.02, rep
+    assert rep["period_error"] <= 0.01, rep["period_error"]
 
 
 def test_compile_ahead_prepares_the_refinement_and_the_check():

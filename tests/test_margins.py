@@ -81,3 +81,37 @@ def test_self_touching_cycle_rejected():
     coef[0] = 0.0
     with pytest.raises(InputError, match="comes within"):
         margins.build(coef / scale, n=256)
+
+
+def _exact_reach(b, i, nu):
+    """Brute force: along nu (frame coordinates) from c_i, where another table point gets nearer."""
+    d = b.c[None] - b.c[i][:, None]  # [n, M, D]
+    p = np.einsum("njd,ndk->njk", d, b.frame[i])
+    n2 = np.sum(d * d, -1)
+    n2[np.arange(len(i)), i] = np.inf
+    h = np.einsum("nk,njk->nj", nu, 2 * p / n2[..., None]).max(1)
+    return 1.0 / np.maximum(h, 1e-6)
+
+
+@pytest.mark.parametrize("shape", ["trefoil3d", "limbs4d"])
+def test_directional_reach_matches_brute_force_and_bounds_the_tube(shape):
+    b = margins.build(_coef(shape), n=512)
+    rng = np.random.default_rng(0)
+    i = rng.integers(0, 512, 400)
+    nu = rng.standard_normal((400, b.frame.shape[2]))
+    nu /= np.linalg.norm(nu, axis=1, keepdims=True)
+    # Reaches beyond band / alpha (in size) never set a width: compare up to there.
+    far = 0.12 * np.linalg.norm(b.c.max(0) - b.c.min(0)) / 0.45
+    r = np.minimum(margins.directional_reach(b.obstacles[i], nu), far)
+    exact = np.minimum(_exact_reach(b, i, nu), far)
+    # The kept planes are a subset of all: never nearer than the truth; the hull they miss
+    # costs at most a few per cent (alpha = 0.45 then keeps margins below half the reach).
+    assert np.all(r >= exact * (1 - 1e-6))
+    assert np.quantile(r / exact, 0.99) < 1.05 and np.max(r / exact) < 1.11
+    # No direction is narrower than the worst one, which the band tables hold.
+    assert np.all(r >= np.minimum(b.reach_out[i], far) * (1 - 1e-6))
+    # A point at 0.9 x the directional reach still has its own foot as nearest table point.
+    x = b.c[i] + 0.9 * np.minimum(r, 1.0)[:, None] * np.einsum("ndk,nk->nd", b.frame[i], nu)
+    nearest = np.argmin(np.sum((x[:, None] - b.c[None]) ** 2, -1), 1)
+    sep = np.abs(nearest - i)
+    assert np.mean(np.minimum(sep, 512 - sep) <= 2) > 0.99
