@@ -396,15 +396,20 @@ def refine(key, pr: _Problem, cfg: FitConfig, maps, learned: np.ndarray, program
 
 def _recovery_check(model: Model, cfg: FitConfig, key):
     """The report's recovery sweep on cfg.refine_check displaced starts: (recovered fraction,
-    median recovery time in periods, the learned cycle [512, D] in normalised units, its orbital
-    nRMSE against the demo cycle)."""
+    median recovery time in periods, the learned cycle [512, D] in normalised units)."""
     from cpgjax import basin, report
 
     model_n = report.normalised(model)
     rec = report.recovery(model_n, cfg.refine_check, key)
-    learned = basin.reference_cycle(model_n)
-    in_units = learned * np.asarray(model.params.scale) + np.asarray(model.params.center)  # as the report measures it
-    return rec["recovered_fraction"], rec["median"], learned, report.orbital_error(model, in_units)["orbital_nrmse"]
+    return rec["recovered_fraction"], rec["median"], basin.reference_cycle(model_n)
+
+
+def _shape_error(model: Model, learned: np.ndarray) -> float:
+    """Orbital nRMSE of the learned cycle (normalised units) against the demo cycle, as the report measures it."""
+    from cpgjax import report
+
+    in_units = learned * np.asarray(model.params.scale) + np.asarray(model.params.center)
+    return report.orbital_error(model, in_units)["orbital_nrmse"]
 
 
 def model_builder(c, band: margins.Band, osc, base_params, dt_base, contraction, center, scale):
@@ -473,11 +478,12 @@ def _refined(model: Model, pr: _Problem, cfg: FitConfig, maps, key, name: str, a
     k_check, k_refine = jax.random.split(key)
     if ahead is not None:
         ahead.wait("check")
-    before, median, learned, nrmse = _recovery_check(model, cfg, k_check)
+    before, median, learned = _recovery_check(model, cfg, k_check)
     if before == 1.0:
         if ahead is not None:
             ahead.cancel()  # the refinement program is not needed: don't start compiling it
         return model
+    nrmse = _shape_error(model, learned)
     t0 = time.perf_counter()
     info = {"recovered_before": before, "recovered_after": None, "kept": False, "attempts": [], "nrmse_before": nrmse}
     # Rollouts can buy attraction by bending the cycle: a candidate must keep the demo's shape.
@@ -506,7 +512,8 @@ def _refined(model: Model, pr: _Problem, cfg: FitConfig, maps, key, name: str, a
             candidate = _rescaled(model._replace(params=model.params.replace(
                 forward=new_maps["forward"], backward=new_maps["backward"], omega=omega),
                 meta=copy.deepcopy(model.meta)), name)
-            rec["recovered"], rec["median"], _, rec["nrmse"] = _recovery_check(candidate, cfg, k_check)
+            rec["recovered"], rec["median"], learned_c = _recovery_check(candidate, cfg, k_check)
+            rec["nrmse"] = _shape_error(candidate, learned_c)
         except InputError:
             continue
         if (rec["recovered"], -rec["median"]) > best and rec["nrmse"] <= max_nrmse:

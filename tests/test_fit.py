@@ -87,7 +87,9 @@ def test_closed_loop_refinement_recovers_displaced_starts():
     # The fit's own shape measure of the kept attempt is the report's (same units, same cycle).
     kept = info["attempts"][info["kept_attempt"]]
     assert kept["recovered"] == 1.0 and kept["median"] <= fit.REFINE_MEDIAN, info
-    assert info["attempts"][0]["steps"] == fit.default_config().refine_short  # the short attempt comes first
+    # A short attempt comes first exactly where few starts fail open-loop.
+    short_first = info["attempts"][0]["steps"] == fit.default_config().refine_short
+    assert short_first == (info["recovered_before"] >= fit.REFINE_SHORT_FROM), info
     assert kept["nrmse"] <= max(fit.REFINE_MAX_NRMSE, info["nrmse_before"]), info
     rep = report.check(res.model, grid=32, n_tube=256, n_recovery=200)
     np.testing.assert_allclose(kept["nrmse"], rep["orbital_nrmse"], rtol=0.02)
@@ -101,11 +103,12 @@ def test_closed_loop_refinement_recovers_displaced_starts():
 
 @pytest.mark.slow
 def test_directional_tube_attracts_displaced_starts_open_loop():
-    """Drums4 (6-D): its tube is narrow only towards a tight bend, so with the directional reach
-    the open-loop fit alone brings every displaced start back (no refinement runs)."""
+    """Drums3 (6-D) as fitted by default: its tube is narrow only on some sides (a tight bend, a
+    near pass), so with the directional reach the open-loop fit alone brings every displaced
+    start back, where the isotropic tube needs refinement (the test above)."""
     from tests.conftest import iflow_demo
 
-    res = fit.fit(iflow_demo("Drums", 4), 100.0, name="Drums4")
+    res = fit.fit(iflow_demo("Drums", 3), 100.0, name="Drums3")
     assert res.model.meta["info"]["refine"] is None
     rep = report.check(res.model, grid=32, n_tube=256, n_recovery=200)
     assert rep["recovery"]["recovered_fraction"] == 1.0, rep["recovery"]
