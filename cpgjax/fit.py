@@ -198,8 +198,7 @@ def _problem(band: margins.Band, osc, base_params, cfg: FitConfig, dt_base: floa
     proto = CPGParams(forward=None, backward=None, base_params=base_params, omega=jnp.float32(1.0),
                       dt_base=jnp.float32(dt_base), contraction=jnp.float32(contraction),
                       center=jnp.zeros(d), scale=jnp.ones(d), base=osc)
-    size = float(np.linalg.norm(band.c.max(0) - band.c.min(0)))
-    return _Problem(tb, proto, base_radius, v_scale, size)
+    return _Problem(tb, proto, base_radius, v_scale, tb.size)
 
 
 def _through_maps(pr: _Problem, mp, x):

@@ -170,10 +170,8 @@ def build(coef_norm: np.ndarray, *, n: int = 512, band: float = 0.12, alpha: flo
             frame = -frame
         n_out = frame[:, :, 0]
         r_out, r_in = reach(c, n_out), reach(c, -n_out)
-        obstacles = np.zeros((n, 1, 1))
     else:
         r_out = r_in = tube_reach(c, t)
-        obstacles = directional_obstacles(c, frame)
     cap = band * size
     window = max(3, n // 32) | 1
     w_out = _smooth_below(np.minimum(cap, alpha * r_out), window)
@@ -185,6 +183,7 @@ def build(coef_norm: np.ndarray, *, n: int = 512, band: float = 0.12, alpha: flo
             f"{name}: the cycle comes within {2 * w_min / alpha / size:.1%} of its size of itself near phase {phase[i]:.2f} rad, "
             "leaving no room for a basin; record a path that keeps its loops apart"
         )
+    obstacles = np.zeros((n, 1, 1)) if d == 2 else directional_obstacles(c, frame)
     return Band(phase=phase, c=c, dc=dc, ddc=ddc, frame=frame, inner=w_in, outer=w_out, reach_in=r_in, reach_out=r_out,
                 obstacles=obstacles)
 

@@ -136,7 +136,8 @@ def test_speed_and_amplitude_changes_are_smooth():
     radius = np.linalg.norm(tail, axis=1)
     assert radius.mean() == pytest.approx(0.6, rel=0.03)  # 0.4 * 1.5
     ang = np.unwrap(np.arctan2(tail[:, 1], tail[:, 0]))
-    assert (ang[-1] - ang[0]) / (99 * T) == pytest.approx(2 * np.pi * 2.0, rel=0.03)
+    span = ticks[len(q) - 1] - ticks[len(q) - 100]  # tick periods the tail covers (late ticks skip some)
+    assert (ang[-1] - ang[0]) / (span * T) == pytest.approx(2 * np.pi * 2.0, rel=0.03)
 
 
 def test_nan_is_never_sent_and_stream_rests():
