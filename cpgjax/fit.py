@@ -447,8 +447,8 @@ def fit_cycle(cycle_fit: demonstration.CycleFit, rate: float, *, config: FitConf
     contraction = 2 * np.pi / t_base  # extra B coordinates contract at the base's angular rate
     pr = _problem(band, osc, base_params, cfg, dt_base, contraction)
     key = jax.random.PRNGKey(seed)
-    # What follows training (period, recovery check, refinement) compiles for the maps' shapes
-    # only: compile it on another thread while the maps train (hides ~7 s on 2 cores).
+    # What follows training (period, recovery check) compiles for the maps' shapes only:
+    # compile it on another thread while the maps train.
     make_model = model_builder(c, band, osc, base_params, dt_base, contraction, center, scale)
     ahead = _Ahead(pr, cfg, make_model)
     try:  # a process must not exit while that thread is inside XLA: stop it, or let it finish
@@ -473,14 +473,12 @@ def fit_cycle(cycle_fit: demonstration.CycleFit, rate: float, *, config: FitConf
 def _refined(model: Model, pr: _Problem, cfg: FitConfig, maps, key, name: str, ahead=None) -> Model:
     """Refine on the closed loop only where the open-loop fit leaves displaced starts behind, and
     keep the refined maps only if more of the same check's starts then recover. ``ahead``: the
-    _Ahead compiling the check and the refinement program, if any."""
+    _Ahead compiling the check, if any."""
     k_check, k_refine = jax.random.split(key)
     if ahead is not None:
         ahead.wait("check")
     before, median, learned = _recovery_check(model, cfg, k_check)
     if before == 1.0:
-        if ahead is not None:
-            ahead.cancel()  # the refinement program is not needed: don't start compiling it
         return model
     nrmse = _shape_error(model, learned)
     t0 = time.perf_counter()
@@ -488,9 +486,7 @@ def _refined(model: Model, pr: _Problem, cfg: FitConfig, maps, key, name: str, a
     # Rollouts can buy attraction by bending the cycle: a candidate must keep the demo's shape.
     max_nrmse = max(REFINE_MAX_NRMSE, nrmse)
     best = (before, -median)  # more starts recovered, then faster
-    program = ahead.wait("refine") if ahead is not None else None
-    if program is None:
-        program = refine_program(pr, cfg, maps)
+    program = refine_program(pr, cfg, maps)
     # Where few starts fail, a short attempt usually brings them back. Adam through rollouts can
     # diverge from a poor start; full-length attempts, the second at half the step size (another
     # key, the same compiled segments), run only while no attempt has reached 100 %.
@@ -528,18 +524,19 @@ def _refined(model: Model, pr: _Problem, cfg: FitConfig, maps, key, name: str, a
 
 
 class _Ahead:
-    """Compiles, on a background thread, what the fit runs after training, for a stand-in CPG
-    with the fitted one's structure (untrained maps), in the order the fit needs it: the period's
-    rollout, the recovery check's sweep, the refinement program. ``wait(piece)`` blocks only until
-    that piece is compiled (a fit that needs no refinement does not wait for its program). An
-    optimisation only: whatever fails here compiles later, where it is needed."""
+    """Compiles, on a background thread, what every fit runs after training, for a stand-in CPG
+    with the fitted one's structure (untrained maps): the period's rollout, then the recovery
+    check's sweep. ``wait(piece)`` blocks only until that piece is compiled. The refinement
+    program is not among them: few fits need it, and compiling it beside the training slowed
+    every fit by seconds on 2 cores. An optimisation only: whatever fails here compiles later,
+    where it is needed."""
 
-    PIECES = ("period", "check", "refine")
+    PIECES = ("period", "check")
 
     def __init__(self, pr: _Problem, cfg: FitConfig, make_model):
         import threading
 
-        self.pr, self.cfg, self.program, self.stand_in = pr, cfg, None, None
+        self.pr, self.cfg, self.stand_in = pr, cfg, None
         self._make_model = make_model  # (maps, omega, meta) -> Model, as the fit builds its own
         self._done = {p: threading.Event() for p in self.PIECES}
         self._cancel = threading.Event()
@@ -560,8 +557,6 @@ class _Ahead:
                 m = report.normalised(self.stand_in)
                 engine.warm_up(m, self.cfg.refine_check, **report.RECOVERY_SWEEP, duration=3 * m.period)
                 self._done["check"].set()
-                if not self._cancel.is_set():
-                    self.program = refine_program(self.pr, self.cfg, self.maps)
         except Exception:  # noqa: BLE001 - compiled again where it is needed
             pass
         finally:
@@ -569,9 +564,8 @@ class _Ahead:
                 e.set()
 
     def wait(self, piece: str):
-        """Block until ``piece`` is compiled (or given up); returns the refinement program for "refine"."""
+        """Block until ``piece`` is compiled (or given up)."""
         self._done[piece].wait()
-        return self.program if piece == "refine" else None
 
     def cancel(self):
         """Skip the pieces not started yet."""

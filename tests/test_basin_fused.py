@@ -37,7 +37,11 @@ def test_fused_matches_reference(dim, method):
 def test_auto_backend_and_custom_field():
     m = circle_model(width=16)
     s = basin.box_starts(m, 8, key=0)
-    assert basin.sweep(m, s, duration=0.05).backend in ("xla", "pallas")
+    # Small sweeps on the CPU are compile-bound: "auto" runs the reference there, the fused loop above.
+    small = "reference" if jax.devices()[0].platform == "cpu" else ("xla", "pallas")
+    assert basin.sweep(m, s, duration=0.05).backend in small
+    big = basin.box_starts(m, engine.COMPILE_BOUND + 1, key=0)
+    assert basin.sweep(m, big, duration=0.05).backend in ("xla", "pallas")
     from cpgjax.basin.testing import hopf_in_s
 
     assert basin.sweep(m, s, duration=0.05, field=hopf_in_s).backend == "reference"

@@ -117,9 +117,9 @@ def test_directional_tube_attracts_displaced_starts_open_loop():
     assert rep["period_error"] <= 0.01, rep["period_error"]
 
 
-def test_compile_ahead_prepares_the_refinement_and_the_check():
-    """The background compile of a fit leaves a refinement program and the check's sweep compiled,
-    and the program refines the real maps (the stand-in only lends its shapes)."""
+def test_compile_ahead_prepares_the_check_and_a_refinement_program_refines():
+    """The background compile of a fit leaves the period's rollout and the check's sweep compiled;
+    a refinement program built for the stand-in's shapes refines the real maps."""
     import jax
 
     from cpgjax import demonstration, margins, oscillators
@@ -139,28 +139,31 @@ def test_compile_ahead_prepares_the_refinement_and_the_check():
     early = fit._Ahead(pr, cfg, make_model)
     early.cancel()  # at once: the pieces not yet started are skipped, and close() returns
     early.close()
-    assert not early._thread.is_alive() and early.wait("refine") is None
+    assert not early._thread.is_alive() and early.wait("check") is None
     ahead = fit._Ahead(pr, cfg, make_model)
     assert ahead.wait("period") is None and ahead.stand_in is not None
-    program = ahead.wait("refine")  # the last piece: everything is compiled once it is
-    assert program is not None and program is ahead.program
+    ahead.wait("check")  # the last piece: everything is compiled once it is
+    ahead.close()
+    assert not ahead._thread.is_alive()
     m = report.normalised(ahead.stand_in)
     st = engine._setup(m, cfg.refine_check, duration=3 * m.period, **report.RECOVERY_SWEEP)
     assert st.run._cache_size() >= 1
     from cpgjax.maps import mlp
 
+    program = fit.refine_program(pr, cfg, ahead.maps)
+
     k1, k2 = jax.random.split(jax.random.PRNGKey(0))
     maps = {"forward": mlp.init(k1, 3, 3, cfg.width), "backward": mlp.init(k2, 3, 3, cfg.width)}
     learned = cyc.sample(m.cycle, 512)
-    out, (first, last) = fit.refine(jax.random.PRNGKey(1), pr, cfg, maps, learned, ahead.program)
+    out, (first, last) = fit.refine(jax.random.PRNGKey(1), pr, cfg, maps, learned, program)
     assert np.all(np.isfinite(first + last))
     changed = jax.tree_util.tree_map(lambda a, b: bool(np.any(np.asarray(a) != np.asarray(b))), out, maps)
     assert all(jax.tree_util.tree_leaves(changed))
     # Two segments of the same program; a step size 10^4 too large makes the tube-flow loss explode
     # in the second, and the attempt stops there (no maps) instead of running on.
-    out, (first, last) = fit.refine(jax.random.PRNGKey(1), pr, cfg, maps, learned, ahead.program, steps=6)
+    out, (first, last) = fit.refine(jax.random.PRNGKey(1), pr, cfg, maps, learned, program, steps=6)
     assert out is not None
-    out, (first, last) = fit.refine(jax.random.PRNGKey(1), pr, cfg, maps, learned, ahead.program, lr_scale=1e4,
+    out, (first, last) = fit.refine(jax.random.PRNGKey(1), pr, cfg, maps, learned, program, lr_scale=1e4,
                                     steps=6)
     assert out is None and not last[1] <= fit.REFINE_ABORT * first[1], (first, last)
 

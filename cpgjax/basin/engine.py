@@ -120,6 +120,7 @@ def resolve_backend(backend: str, field, method: str) -> str:
 SMALL_SWEEP = 4096  # starts up to which a sweep is compile-bound: the fused CPU loop is not
 # unrolled and the polyline is padded to POLY_PAD vertices (one compilation for any cycle)
 POLY_PAD = 256
+COMPILE_BOUND = 1024  # CPU sweeps up to this many starts: "auto" runs the reference rollout
 
 
 def _default_chunk(backend: str, n_dev: int) -> int:
@@ -156,6 +157,8 @@ def _setup(model, n, *, duration=None, dt=None, tol=0.01, method="euler", chunk=
     if not (np.isfinite(hold) and hold > 0):
         raise InputError(f"hold must be > 0 periods, got {hold}")
     be = resolve_backend(backend, field, method)
+    if backend == "auto" and be == "xla" and n <= COMPILE_BOUND and not options:
+        be = "reference"  # as fast to run at this size, and its loop compiles ~1 s sooner
     fld = cpg.vector_field if field is None else field
     prm = as_f32(model.params if params is None else params)
     devs = tuple(jax.local_devices() if devices is None else devices)
@@ -208,6 +211,8 @@ def sweep(model, starts, *, duration: float | None = None, dt: float | None = No
     ``field(params, q) -> dq/dt`` replaces the CPG's vector field (``params``
     defaults to ``model.params``); ``devices`` defaults to every local device;
     ``chunk`` is the number of starts in flight at once (all devices together);
+    ``backend`` "auto" runs the fused rollout (pallas on a GPU, xla elsewhere), except
+    CPU sweeps of at most COMPILE_BOUND starts without ``options``, which run the reference;
     ``options`` go to the fused backend (xla: ``tile``; pallas: ``block``, ``tanh``,
     ``precision`` = "tf32x3" | "tf32x3split" | "highest" | "tf32", ``num_warps``).
     """
