@@ -4,7 +4,8 @@ puppet-steps/s at one batch size, optionally with a per-scope GPU kernel profile
 A variant is comma-separated KEY=VALUE: it=N (solver iterations, default 2), ls=N (line-search
 iterations), solver=newton|cg, mentor=off (the mentor's four strings removed: they hang slack while
 babbling), integ=euler, jac=dense|sparse, prec=highest (float32 matmuls at full precision),
-unroll=N (substep scan), chol=small (an unrolled elementwise Cholesky instead of cuSOLVER's batched
+unroll=N (substep scan), impl=warp (MJX's MuJoCo Warp implementation: CUDA kernels through
+JAX's FFI; needs warp-lang), chol=small (an unrolled elementwise Cholesky instead of cuSOLVER's batched
 one; it replaces jax.scipy.linalg's for the rest of the process, so give those variants last).
 
     PYTHONPATH=$PWD python benchmarks/mjx_variants.py --variants "base;mentor=off;integ=euler" [--profile] [--c]
@@ -68,7 +69,8 @@ a = ap.parse_args()
 
 def build(variant):
     opts = dict(kv.split("=") for kv in variant.split(",") if "=" in kv)
-    cfg = menv.EnvConfig(iterations=int(opts.get("it", 2)), ls_iterations=int(opts.get("ls", opts.get("it", 2))), solver=opts.get("solver", "newton"))
+    cfg = menv.EnvConfig(iterations=int(opts.get("it", 2)), ls_iterations=int(opts.get("ls", opts.get("it", 2))), solver=opts.get("solver", "newton"),
+                         impl=opts.get("impl", "jax"))
     path = None
     if opts.get("mentor") == "off":
         spec = mujoco.MjSpec.from_file(str(puppet.ASSET))
@@ -87,7 +89,7 @@ def build(variant):
         m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_WARMSTART
     if "tol" in opts:
         m.opt.tolerance = float(opts["tol"])
-    env = env._replace(model=mjx.put_model(m), mj_model=m)
+    env = env._replace(model=mjx.put_model(m, impl=cfg.impl), mj_model=m)
     return env, m, opts
 
 def c_rate(m, env, frames, batch=64, threads=2):
@@ -118,7 +120,7 @@ for variant in a.variants.split(";"):
     model = env0.model
     substeps = env0.substeps
     d0 = menv.mj_reset_to(env0, np.asarray(env0.commands(np.array([0.06, 0.15]))))
-    data0 = mjx.put_data(m, d0)
+    data0 = mjx.put_data(m, d0, impl=env0.config.impl, **({"njmax": menv.WARP_NJMAX} if env0.config.impl == "warp" else {}))
     b = a.batch
     rng = np.random.default_rng(0)
     targets = np.tile(np.asarray(d0.ctrl, np.float32), (a.frames, b, 1))
