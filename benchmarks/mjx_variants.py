@@ -92,6 +92,19 @@ def build(variant):
     env = env._replace(model=mjx.put_model(m, impl=cfg.impl), mj_model=m)
     return env, m, opts
 
+def data_axes(data, impl):
+    """vmap axes of an mjx.Data: 0 everywhere for the JAX implementation; for Warp, 0 only on the
+    fields MuJoCo Warp keeps per world (the others, e.g. sparsity indices, stay unbatched)."""
+    if impl != "warp":
+        return jax.tree_util.tree_map(lambda _: 0, data)
+    from mujoco.mjx._src.types import tree_path_to_attr_str
+    from mujoco.mjx.warp import types as wt
+
+    def ax(p, _):
+        k = tree_path_to_attr_str(p)
+        return 0 if wt._BATCH_DIM["Data"].get(k) and (wt._NDIM["Data"].get(k) or 0) > 0 else None
+    return jax.tree_util.tree_map_with_path(ax, data)
+
 def c_rate(m, env, frames, batch=64, threads=2):
     from mujoco import rollout
     d0 = menv.mj_reset_to(env, np.asarray(env.commands(np.array([0.06, 0.15]))))
@@ -125,7 +138,10 @@ for variant in a.variants.split(";"):
     rng = np.random.default_rng(0)
     targets = np.tile(np.asarray(d0.ctrl, np.float32), (a.frames, b, 1))
     targets[:, :, :2] = rng.uniform(env0.config.low, env0.config.high, (a.frames, b, 2))
-    states = menv.State(jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (b,) + x.shape), data0), jnp.broadcast_to(jnp.asarray(d0.ctrl, jnp.float32), (b, m.nu)))
+    axes = menv.State(data_axes(data0, env0.config.impl), 0)
+    bdata = jax.tree_util.tree_map(lambda a, x: x if a is None else jnp.broadcast_to(x, (b,) + x.shape), axes.data, data0,
+                                   is_leaf=lambda x: x is None)
+    states = menv.State(bdata, jnp.broadcast_to(jnp.asarray(d0.ctrl, jnp.float32), (b, m.nu)))
     maxd = env0.config.servo_speed * m.opt.timestep
     cam_id = m.camera(puppet.CAMERA).id; site = m.site(puppet.MARKER_SITE).id
     focal = puppet.focal_px(m); W, H = puppet.camera_size(m)
@@ -142,8 +158,8 @@ for variant in a.variants.split(";"):
     @jax.jit
     def run(s, tg):
         def frame(s, x):
-            s = jax.vmap(step)(s, x)
-            return s, jax.vmap(observe)(s)
+            s = jax.vmap(step, in_axes=(axes, 0), out_axes=axes)(s, x)
+            return s, jax.vmap(observe, in_axes=(axes,))(s)
         return jax.lax.scan(frame, s, tg)
     tg = jnp.asarray(targets)
     t = time.perf_counter(); s, uv = run(states, tg); jax.block_until_ready(uv); comp = time.perf_counter() - t
