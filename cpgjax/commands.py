@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import tempfile
 
 import numpy as np
@@ -62,6 +63,9 @@ def cmd_fit(args) -> int:
           f"{cf.loops} loops ({cf.transient_s:.2f} s transient dropped, noise {cf.noise:.2%} of size, "
           f"{cf.harmonics} harmonics), loss {res.loss:.4g}, {res.seconds:.1f} s")
     print(f"saved {args.out}")
+    warning = fit.check_warning(res.model.meta["info"], os.path.basename(args.demo))
+    if warning:
+        print(warning, file=sys.stderr)
     return 0
 
 

@@ -289,6 +289,7 @@ REFINE_ABORT = 5.0  # an attempt whose tube-flow loss grows this much over its f
 REFINE_VERTICES = 256  # the refinement's distance polyline, padded to a fixed size (one compilation per fit)
 REFINE_MAX_NRMSE = 0.004  # a refined cycle further than this from the demo's (of size) is not kept
 REFINE_MEDIAN = 0.10  # attempts stop once every check start recovers with this median (periods) or less
+CHECK_GAP = 0.02  # the fit warns where its learned cycle is further than this (of size) from the demo's (Hausdorff)
 REFINE_SHORT_FROM = 0.95  # the short attempt runs only where at least this fraction recovers open-loop
 
 
@@ -403,6 +404,25 @@ def _recovery_check(model: Model, cfg: FitConfig, key):
     return rec["recovered_fraction"], rec["median"], basin.reference_cycle(model_n)
 
 
+def cycle_gap(c: np.ndarray, learned: np.ndarray, size: float) -> float:
+    """Hausdorff distance between two sampled closed curves [M, D] and [L, D], a fraction of ``size``
+    (point to point: within half a sample spacing of the polyline measure, ms instead of ~0.4 s)."""
+    c, learned = np.asarray(c, np.float64), np.asarray(learned, np.float64)
+    d2 = np.sum(c**2, 1)[:, None] + np.sum(learned**2, 1)[None] - 2.0 * c @ learned.T
+    d = np.sqrt(np.maximum(d2, 0.0))
+    return float(max(d.min(1).max(), d.min(0).max()) / size)
+
+
+def check_warning(info: dict, name: str) -> str | None:
+    """One line for the user where the fit's own check (info["check"]) misses the targets, else None."""
+    ck = info.get("check")
+    if not ck or (ck["recovered"] >= 1.0 and ck["gap"] <= CHECK_GAP):
+        return None
+    return (f"warning: {name}: the fit's own check found {ck['recovered']:.1%} of {ck['starts']} displaced starts "
+            f"recovering and the learned cycle up to {ck['gap']:.1%} of the size off the demo's; fit again with "
+            "another --seed, and see `cpgjax check` for the full report")
+
+
 def _shape_error(model: Model, learned: np.ndarray) -> float:
     """Orbital nRMSE of the learned cycle (normalised units) against the demo cycle, as the report measures it."""
     from cpgjax import report
@@ -463,6 +483,7 @@ def fit_cycle(cycle_fit: demonstration.CycleFit, rate: float, *, config: FitConf
         }
         model = _rescaled(make_model(maps, 2 * np.pi / c.period, meta), name)
         meta["info"]["refine"] = None
+        meta["info"]["check"] = None
         if cfg.refine_steps > 0:
             model = _refined(model, pr, cfg, maps, jax.random.fold_in(key, 1), name, ahead)
     finally:
@@ -478,6 +499,8 @@ def _refined(model: Model, pr: _Problem, cfg: FitConfig, maps, key, name: str, a
     if ahead is not None:
         ahead.wait("check")
     before, median, learned = _recovery_check(model, cfg, k_check)
+    check = {"starts": cfg.refine_check, "recovered": before, "median": median, "gap": cycle_gap(pr.tb.c, learned, pr.size)}
+    model.meta["info"]["check"] = check  # the open-loop maps' check; a kept refinement replaces it
     if before == 1.0:
         return model
     nrmse = _shape_error(model, learned)
@@ -513,11 +536,13 @@ def _refined(model: Model, pr: _Problem, cfg: FitConfig, maps, key, name: str, a
             continue
         if (rec["recovered"], -rec["median"]) > best and rec["nrmse"] <= max_nrmse:
             best, kept_model = (rec["recovered"], -rec["median"]), candidate
+            kept_check = dict(check, recovered=rec["recovered"], median=rec["median"], gap=cycle_gap(pr.tb.c, learned_c, pr.size))
             info.update(recovered_after=rec["recovered"], kept=True, kept_attempt=attempt)
         if best[0] == 1.0 and -best[1] <= REFINE_MEDIAN:
             break
     if info["kept"]:
         model = kept_model
+        model.meta["info"]["check"] = kept_check
     info["seconds"] = time.perf_counter() - t0
     model.meta["info"]["refine"] = info
     return model

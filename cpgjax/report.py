@@ -80,7 +80,15 @@ def recovery(model_n: Model, n: int, key) -> dict:
     return {"starts": int(len(disp)), "displacement": [0.02, 0.05],
             "recovered_fraction": float(np.mean(rec.converged)),
             "in_band_fraction": float(np.mean(basin.in_band(model_n, disp))),
-            "median": float(np.median(t)), "p90": float(np.quantile(t, 0.9)), "max": float(np.max(t))}
+            "median": _quantile(t, 0.5), "p90": _quantile(t, 0.9), "max": float(np.max(t))}
+
+
+def _quantile(t: np.ndarray, q: float) -> float:
+    """np.quantile's linear rule, but inf (a start that did not recover) between two infs stays inf, not nan."""
+    s = np.sort(t)
+    pos = q * (len(s) - 1)
+    lo, hi = s[int(np.floor(pos))], s[int(np.ceil(pos))]
+    return float(lo) if lo == hi else float(lo + (hi - lo) * (pos - np.floor(pos)))
 
 
 def floquet(model: Model, q_star: np.ndarray, period: float, steps: int = 400) -> dict:

@@ -181,3 +181,24 @@ def test_refinement_schedule_is_optax_warmup_cosine():
     assert fit.refine_lengths(fit.default_config()) == (90, 90)
     assert fit.refine_lengths(fit.default_config(refine_steps=3)) == (3, 3)
     assert fit.refine_lengths(fit.default_config(refine_short=0)) == (0, 450)
+
+
+def test_cycle_gap_and_the_fit_warning():
+    """The fit's shape gap is the Hausdorff distance of the two sampled cycles; the CLI's warning
+    line appears exactly where the fit's own check misses a target."""
+    phi = np.linspace(0, 2 * np.pi, 512, endpoint=False)
+    c = np.stack([np.cos(phi), np.sin(phi)], 1)
+    bent = c.copy()
+    bent[100:140] *= 0.9  # a stretch pulled 0.1 towards the centre
+    assert fit.cycle_gap(c, c, 2.0) == pytest.approx(0.0, abs=1e-7)
+    assert fit.cycle_gap(c, bent, 2.0) == pytest.approx(0.1 / 2.0, rel=0.05)  # that stretch's gap, of size 2
+    good = {"check": {"starts": 200, "recovered": 1.0, "median": 0.06, "gap": 0.01}}
+    assert fit.check_warning(good, "d") is None and fit.check_warning({"check": None}, "d") is None
+    for bad in ({"recovered": 0.985}, {"gap": 0.048}):
+        line = fit.check_warning({"check": dict(good["check"], **bad)}, "Drums4.npy")
+        assert line.startswith("warning: Drums4.npy: ") and "--seed" in line and "\n" not in line
+    # The check's recovery quantiles: starts that never recover (inf) keep them inf, never nan.
+    from cpgjax.report import _quantile
+
+    t = np.array([0.06, 0.08, np.inf, np.inf, np.inf])
+    assert _quantile(t, 0.5) == np.inf and _quantile(t[:2], 0.5) == pytest.approx(0.07)
