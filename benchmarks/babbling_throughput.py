@@ -55,8 +55,7 @@ def bench_c(threads: int, batch: int, frames: int, repeats: int, iterations: int
             "steps_per_s": batch * nstep / best, "solver": solver, "iterations": iterations}
 
 
-def bench_mjx(batches, frames: int, repeats: int, iterations: int, max_seconds: float = float("inf"), solver: str = "newton",
-              impl: str = "jax"):
+def bench_mjx(batches, frames: int, repeats: int, iterations: int, max_seconds: float = float("inf"), solver: str = "newton"):
     import jax
     import jax.numpy as jnp
     import mujoco
@@ -64,10 +63,10 @@ def bench_mjx(batches, frames: int, repeats: int, iterations: int, max_seconds: 
 
     from cpgjax.marionette import env as menv
 
-    env = menv.make(menv.EnvConfig(iterations=iterations, ls_iterations=iterations, solver=solver, impl=impl))
+    env = menv.make(menv.EnvConfig(iterations=iterations, ls_iterations=iterations, solver=solver))
     m = env.mj_model
     d0 = menv.mj_reset_to(env, np.asarray(env.commands(np.array([0.06, 0.15]))))
-    data0 = mjx.put_data(m, d0, impl=impl, **({"njmax": menv.WARP_NJMAX} if impl == "warp" else {}))
+    data0 = mjx.put_data(m, d0)
     out = []
     t_start = time.perf_counter()
     for b in batches:
@@ -102,7 +101,7 @@ def bench_mjx(batches, frames: int, repeats: int, iterations: int, max_seconds: 
             best = min(best, time.perf_counter() - t)
         finite = bool(np.isfinite(np.asarray(uv)).all())
         steps = b * frames * env.substeps
-        out.append({"backend": "mjx", "device": str(jax.devices()[0]), "batch": b, "steps": steps, "seconds": best, "steps_per_s": steps / best, "compile_s": compile_s, "finite": finite, "solver": solver, "iterations": iterations, "impl": impl, "dtype": "float32", "contacts": "off"})
+        out.append({"backend": "mjx", "device": str(jax.devices()[0]), "batch": b, "steps": steps, "seconds": best, "steps_per_s": steps / best, "compile_s": compile_s, "finite": finite, "solver": solver, "iterations": iterations, "dtype": "float32", "contacts": "off"})
         print(json.dumps(out[-1]), flush=True)
     return out
 
@@ -139,7 +138,6 @@ def main(argv=None):
     ap.add_argument("--iterations", type=int, default=4, help="MJX solver (and line-search) iterations")
     ap.add_argument("--solvers", default="newton", help="MJX settings to time, comma-separated SOLVER[:ITERATIONS] "
                     "(e.g. newton:4,cg:2; ITERATIONS defaults to --iterations)")
-    ap.add_argument("--impl", choices=["jax", "warp"], default="jax", help="MJX implementation (warp: MuJoCo Warp, NVIDIA GPUs, needs warp-lang)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--max-seconds", type=float, default=float("inf"), help="start no new MJX batch after this many seconds")
     a = ap.parse_args(argv)
@@ -153,7 +151,7 @@ def main(argv=None):
         t0 = time.perf_counter()
         for solver, its in settings:
             left = a.max_seconds - (time.perf_counter() - t0)
-            bench_mjx([int(x) for x in a.batches.split(",")], a.frames, a.repeats, its, left, solver, a.impl)
+            bench_mjx([int(x) for x in a.batches.split(",")], a.frames, a.repeats, its, left, solver)
     return 0
 
 

@@ -5,7 +5,7 @@ A variant is comma-separated KEY=VALUE: it=N (solver iterations, default 2), ls=
 iterations), solver=newton|cg, mentor=off (the mentor's four strings removed: they hang slack while
 babbling), integ=euler, jac=dense|sparse, prec=highest (float32 matmuls at full precision),
 unroll=N (substep scan), impl=warp (MJX's MuJoCo Warp implementation: CUDA kernels through
-JAX's FFI; needs warp-lang), chol=small (an unrolled elementwise Cholesky instead of cuSOLVER's batched
+JAX's FFI; an NVIDIA GPU and warp-lang 1.18, which MJX 3.17 pins; not yet timed), chol=small (an unrolled elementwise Cholesky instead of cuSOLVER's batched
 one; it replaces jax.scipy.linalg's for the rest of the process, so give those variants last).
 
     PYTHONPATH=$PWD python benchmarks/mjx_variants.py --variants "base;mentor=off;integ=euler" [--profile] [--c]
@@ -69,8 +69,7 @@ a = ap.parse_args()
 
 def build(variant):
     opts = dict(kv.split("=") for kv in variant.split(",") if "=" in kv)
-    cfg = menv.EnvConfig(iterations=int(opts.get("it", 2)), ls_iterations=int(opts.get("ls", opts.get("it", 2))), solver=opts.get("solver", "newton"),
-                         impl=opts.get("impl", "jax"))
+    cfg = menv.EnvConfig(iterations=int(opts.get("it", 2)), ls_iterations=int(opts.get("ls", opts.get("it", 2))), solver=opts.get("solver", "newton"))
     path = None
     if opts.get("mentor") == "off":
         spec = mujoco.MjSpec.from_file(str(puppet.ASSET))
@@ -89,8 +88,10 @@ def build(variant):
         m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_WARMSTART
     if "tol" in opts:
         m.opt.tolerance = float(opts["tol"])
-    env = env._replace(model=mjx.put_model(m, impl=cfg.impl), mj_model=m)
+    env = env._replace(model=mjx.put_model(m, impl=opts.get("impl", "jax")), mj_model=m)
     return env, m, opts
+
+WARP_NJMAX = 64  # constraint rows per puppet MuJoCo Warp allocates (string and joint limits: 30 at most)
 
 def data_axes(data, impl):
     """vmap axes of an mjx.Data: 0 everywhere for the JAX implementation; for Warp, 0 only on the
@@ -133,12 +134,13 @@ for variant in a.variants.split(";"):
     model = env0.model
     substeps = env0.substeps
     d0 = menv.mj_reset_to(env0, np.asarray(env0.commands(np.array([0.06, 0.15]))))
-    data0 = mjx.put_data(m, d0, impl=env0.config.impl, **({"njmax": menv.WARP_NJMAX} if env0.config.impl == "warp" else {}))
+    impl = opts.get("impl", "jax")
+    data0 = mjx.put_data(m, d0, impl=impl, **({"njmax": WARP_NJMAX} if impl == "warp" else {}))
     b = a.batch
     rng = np.random.default_rng(0)
     targets = np.tile(np.asarray(d0.ctrl, np.float32), (a.frames, b, 1))
     targets[:, :, :2] = rng.uniform(env0.config.low, env0.config.high, (a.frames, b, 2))
-    axes = menv.State(data_axes(data0, env0.config.impl), 0)
+    axes = menv.State(data_axes(data0, impl), 0)
     bdata = jax.tree_util.tree_map(lambda a, x: x if a is None else jnp.broadcast_to(x, (b,) + x.shape), axes.data, data0,
                                    is_leaf=lambda x: x is None)
     states = menv.State(bdata, jnp.broadcast_to(jnp.asarray(d0.ctrl, jnp.float32), (b, m.nu)))

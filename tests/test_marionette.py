@@ -83,11 +83,6 @@ def test_bad_config_raises(env):
         puppet.load("/nonexistent/puppet.xml")
     with pytest.raises(InputError):
         menv.setpoints(env, np.zeros((3, 5)))
-    with pytest.raises(InputError, match="use jax or warp"):
-        menv.make(menv.EnvConfig(impl="cuda"))
-    if jax.devices()[0].platform == "cpu":  # MuJoCo Warp's kernels need a CUDA GPU: said in one line
-        with pytest.raises(InputError, match="NVIDIA GPU"):
-            menv.make(menv.EnvConfig(impl="warp"))
 
 
 _ROLL = {}

@@ -36,7 +36,6 @@ class EnvConfig(NamedTuple):
     iterations: int = 4  # constraint solver iterations (MJX and C alike)
     ls_iterations: int = 4  # line-search iterations
     solver: str = "newton"  # constraint solver, "newton" or "cg" (MJX and C alike)
-    impl: str = "jax"  # MJX implementation: "jax" (any device) or "warp" (MuJoCo Warp's CUDA kernels; an NVIDIA GPU and warp-lang)
     hold: float = 0.02  # m reeled on servos that an experiment does not move
     # Range of the active servos (m reeled), for random starts and babbling.
     # The left elbow string stops at 0.13 m: beyond it the arm passes 90 deg of
@@ -72,8 +71,6 @@ class Env(NamedTuple):
 
 
 SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
-IMPLS = ("jax", "warp")
-WARP_NJMAX = 64  # constraint rows per puppet MuJoCo Warp allocates (string and joint limits: 30 at most)
 
 
 def mj_model(config: EnvConfig | None = None, path=None) -> mujoco.MjModel:
@@ -89,14 +86,6 @@ def mj_model(config: EnvConfig | None = None, path=None) -> mujoco.MjModel:
 def _check(config: EnvConfig, m: mujoco.MjModel, name: str = "the puppet model") -> int:
     if config.solver not in SOLVERS:
         raise InputError(f"solver {config.solver!r} is not one MJX runs: use {' or '.join(SOLVERS)}")
-    if config.impl not in IMPLS:
-        raise InputError(f"MJX implementation {config.impl!r} is unknown: use {' or '.join(IMPLS)}")
-    if config.impl == "warp":
-        import importlib.util
-
-        if jax.devices()[0].platform != "gpu" or importlib.util.find_spec("warp") is None:
-            raise InputError("impl 'warp' runs MuJoCo Warp's CUDA kernels: it needs an NVIDIA GPU and warp-lang "
-                             "(pip install warp-lang); use impl 'jax' elsewhere")
     n = round(config.control_dt / m.opt.timestep)
     if n < 1 or abs(n * m.opt.timestep - config.control_dt) > 1e-9:
         raise InputError(f"control_dt {config.control_dt} s is not a whole number of {m.opt.timestep} s physics steps: pick a multiple")
@@ -128,8 +117,7 @@ def make(config: EnvConfig | None = None, path=None) -> Env:
     config = default_config() if config is None else config
     m = mj_model(config, path)
     substeps = _check(config, m, "the built-in marionette" if path is None else str(path))
-    model = mjx.put_model(m, impl=config.impl)
-    sizes = {"njmax": WARP_NJMAX} if config.impl == "warp" else {}
+    model = mjx.put_model(m)
     cam_id = m.camera(puppet.CAMERA).id
     sites = [m.site(s).id for s in config.markers]
     site_ix = sites[0] if len(sites) == 1 else jnp.asarray(sites)
@@ -160,7 +148,7 @@ def make(config: EnvConfig | None = None, path=None) -> Env:
     def start(spools) -> State:
         # Spools start where they are commanded, so no string is yanked; the
         # puppet then settles from hanging straight down.
-        data = mjx.make_data(model, impl=config.impl, **sizes)
+        data = mjx.make_data(model)
         data = data.replace(qpos=data.qpos.at[spool_q].set(spools), ctrl=spools)
         return State(mjx.forward(model, data), spools)
 
