@@ -289,8 +289,8 @@ REFINE_ABORT = 5.0  # an attempt whose tube-flow loss grows this much over its f
 REFINE_VERTICES = 256  # the refinement's distance polyline, padded to a fixed size (one compilation per fit)
 REFINE_MAX_NRMSE = 0.004  # a refined cycle further than this from the demo's (of size) is not kept
 REFINE_MEDIAN = 0.10  # attempts stop once every check start recovers with this median (periods) or less
-CHECK_GAP = 0.02  # the fit warns where its learned cycle is further than this (of size) from the demo's (Hausdorff)
 REFINE_SHORT_FROM = 0.95  # the short attempt runs only where at least this fraction recovers open-loop
+CHECK_GAP = 0.02  # the fit warns where its learned cycle is further than this (of size) from the demo's (Hausdorff)
 
 
 def refine_lengths(cfg: FitConfig) -> tuple[int, int]:

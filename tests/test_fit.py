@@ -110,6 +110,8 @@ def test_directional_tube_attracts_displaced_starts_open_loop():
 
     res = fit.fit(iflow_demo("Drums", 3), 100.0, name="Drums3")
     assert res.model.meta["info"]["refine"] is None
+    ck = res.model.meta["info"]["check"]  # the fit's own check, as `cpgjax fit` reads it (no warning here)
+    assert ck["recovered"] == 1.0 and ck["gap"] <= fit.CHECK_GAP and fit.check_warning(res.model.meta["info"], "d") is None
     rep = report.check(res.model, grid=32, n_tube=256, n_recovery=200)
     assert rep["recovery"]["recovered_fraction"] == 1.0, rep["recovery"]
     assert rep["recovery"]["median"] <= 0.10, rep["recovery"]
