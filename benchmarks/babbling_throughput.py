@@ -26,13 +26,13 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import numpy as np  # noqa: E402
 
 
-def bench_c(threads: int, batch: int, frames: int, repeats: int, iterations: int = 4, solver: str = "newton"):
+def bench_c(threads: int, batch: int, frames: int, repeats: int, iterations: int = 4, solver: str = "newton", integrator: str = "implicitfast"):
     import mujoco
     from mujoco import rollout
 
     from cpgjax.marionette import env as menv
 
-    env = menv.make(menv.EnvConfig(iterations=iterations, ls_iterations=iterations, solver=solver))
+    env = menv.make(menv.EnvConfig(iterations=iterations, ls_iterations=iterations, solver=solver, integrator=integrator))
     m = env.mj_model
     rng = np.random.default_rng(0)
     d0 = menv.mj_reset_to(env, np.asarray(env.commands(np.array([0.06, 0.15]))))
@@ -52,21 +52,34 @@ def bench_c(threads: int, batch: int, frames: int, repeats: int, iterations: int
         best = min(best, time.perf_counter() - t)
     assert np.isfinite(st).all()
     return {"backend": "c-rollout", "threads": threads, "batch": batch, "steps": batch * nstep, "seconds": best,
-            "steps_per_s": batch * nstep / best, "solver": solver, "iterations": iterations}
+            "steps_per_s": batch * nstep / best, "solver": solver, "iterations": iterations, "integrator": integrator}
 
 
-def bench_mjx(batches, frames: int, repeats: int, iterations: int, max_seconds: float = float("inf"), solver: str = "newton"):
+def bench_mjx(batches, frames: int, repeats: int, iterations: int, max_seconds: float = float("inf"), solver: str = "newton",
+              integrator: str = "implicitfast", impl: str = "jax"):
     import jax
     import jax.numpy as jnp
-    import mujoco
-    from mujoco import mjx
 
     from cpgjax.marionette import env as menv
 
-    env = menv.make(menv.EnvConfig(iterations=iterations, ls_iterations=iterations, solver=solver))
+    env = menv.make(menv.EnvConfig(iterations=iterations, ls_iterations=iterations, solver=solver, integrator=integrator, impl=impl))
     m = env.mj_model
     d0 = menv.mj_reset_to(env, np.asarray(env.commands(np.array([0.06, 0.15]))))
-    data0 = mjx.put_data(m, d0)
+    # One unbatched start closed over; the vmap batches what the puppets change (MuJoCo Warp
+    # keeps some Data fields per model, which must not carry a batch axis).
+    start = menv.State(env.put_data(d0), jnp.asarray(d0.ctrl, jnp.float32))
+
+    @jax.jit
+    def run(targets):  # [batch, frames, 8] -> marker pixels [batch, frames, 2]
+        def one(tg):
+            def frame(s, a):
+                s = env.step(s, a)
+                return s, env.observe(s)
+
+            return jax.lax.scan(frame, start, tg)[1]
+
+        return jax.vmap(one)(targets)
+
     out = []
     t_start = time.perf_counter()
     for b in batches:
@@ -74,34 +87,23 @@ def bench_mjx(batches, frames: int, repeats: int, iterations: int, max_seconds: 
             print(json.dumps({"backend": "mjx", "batch": b, "skipped": f"over --max-seconds {max_seconds}"}), flush=True)
             continue
         rng = np.random.default_rng(0)
-        targets = np.tile(np.asarray(d0.ctrl, np.float32), (frames, b, 1))
-        targets[:, :, :2] = rng.uniform(env.config.low, env.config.high, (frames, b, 2))
-        states = menv.State(jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (b,) + x.shape), data0), jnp.broadcast_to(jnp.asarray(d0.ctrl, jnp.float32), (b, m.nu)))
-
-        @jax.jit
-        def run(s, targets):
-            def frame(s, a):
-                s = jax.vmap(env.step)(s, a)
-                return s, jax.vmap(env.observe)(s)
-
-            return jax.lax.scan(frame, s, targets)
-
+        targets = np.tile(np.asarray(d0.ctrl, np.float32), (b, frames, 1))
+        targets[:, :, :2] = rng.uniform(env.config.low, env.config.high, (b, frames, 2))
         tg = jnp.asarray(targets)
         t = time.perf_counter()
-        s, uv = run(states, tg)
-        jax.block_until_ready(uv)
+        uv = jax.block_until_ready(run(tg))
         compile_s = time.perf_counter() - t
-        s, uv = run(states, tg)  # second warm-up: committed inputs
-        jax.block_until_ready(uv)
+        uv = jax.block_until_ready(run(tg))  # second warm-up: committed inputs
         best = np.inf
         for _ in range(repeats):
             t = time.perf_counter()
-            s, uv = run(states, tg)
-            jax.block_until_ready(uv)
+            uv = jax.block_until_ready(run(tg))
             best = min(best, time.perf_counter() - t)
         finite = bool(np.isfinite(np.asarray(uv)).all())
         steps = b * frames * env.substeps
-        out.append({"backend": "mjx", "device": str(jax.devices()[0]), "batch": b, "steps": steps, "seconds": best, "steps_per_s": steps / best, "compile_s": compile_s, "finite": finite, "solver": solver, "iterations": iterations, "dtype": "float32", "contacts": "off"})
+        out.append({"backend": "mjx", "impl": impl, "device": str(jax.devices()[0]), "batch": b, "steps": steps, "seconds": best,
+                    "steps_per_s": steps / best, "compile_s": compile_s, "finite": finite, "solver": solver, "iterations": iterations,
+                    "integrator": integrator, "dtype": "float32", "contacts": "off"})
         print(json.dumps(out[-1]), flush=True)
     return out
 
@@ -138,20 +140,26 @@ def main(argv=None):
     ap.add_argument("--iterations", type=int, default=4, help="MJX solver (and line-search) iterations")
     ap.add_argument("--solvers", default="newton", help="MJX settings to time, comma-separated SOLVER[:ITERATIONS] "
                     "(e.g. newton:4,cg:2; ITERATIONS defaults to --iterations)")
+    ap.add_argument("--integrators", default="implicitfast", help="integrators to time, comma-separated (implicitfast, euler)")
+    ap.add_argument("--impls", default="jax", help="MJX implementations to time, comma-separated (jax, warp: needs mujoco-mjx[warp])")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--max-seconds", type=float, default=float("inf"), help="start no new MJX batch after this many seconds")
     a = ap.parse_args(argv)
     settings = [(solver, int(its or a.iterations)) for solver, _, its in (spec.partition(":") for spec in a.solvers.split(","))]
+    integrators = a.integrators.split(",")
     if a.backend in ("c", "all"):
         for solver, its in settings:  # the same solver settings as the MJX rows, for like-for-like ratios
-            print(json.dumps(bench_c(a.threads, a.c_batch, a.frames, a.repeats, its, solver)), flush=True)
+            for integ in integrators:
+                print(json.dumps(bench_c(a.threads, a.c_batch, a.frames, a.repeats, its, solver, integ)), flush=True)
     if a.backend in ("detect", "all"):
         print(json.dumps(bench_detect(200)), flush=True)
     if a.backend in ("mjx", "all"):
         t0 = time.perf_counter()
-        for solver, its in settings:
-            left = a.max_seconds - (time.perf_counter() - t0)
-            bench_mjx([int(x) for x in a.batches.split(",")], a.frames, a.repeats, its, left, solver)
+        for impl in a.impls.split(","):
+            for solver, its in settings:
+                for integ in integrators:
+                    left = a.max_seconds - (time.perf_counter() - t0)
+                    bench_mjx([int(x) for x in a.batches.split(",")], a.frames, a.repeats, its, left, solver, integ, impl)
     return 0
 
 

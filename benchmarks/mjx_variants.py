@@ -93,18 +93,33 @@ def build(variant):
 
 WARP_NJMAX = 64  # constraint rows per puppet MuJoCo Warp allocates (string and joint limits: 30 at most)
 
-def data_axes(data, impl):
-    """vmap axes of an mjx.Data: 0 everywhere for the JAX implementation; for Warp, 0 only on the
-    fields MuJoCo Warp keeps per world (the others, e.g. sparsity indices, stay unbatched)."""
+def leaf_axes(state, impl):
+    """vmap axes of a State's leaves (tree_leaves order): 0 everywhere for the JAX implementation;
+    for Warp, 0 only on the Data fields MuJoCo Warp keeps per world (the others, e.g. sparsity
+    indices, stay unbatched). A flat list, because jax.vmap rejects these axes given as a Data-shaped
+    prefix tree (tried with jax 0.10: 'in_axes must be a tree prefix' at data._impl)."""
+    paths = [p for p, _ in jax.tree_util.tree_flatten_with_path(state)[0]]
     if impl != "warp":
-        return jax.tree_util.tree_map(lambda _: 0, data)
+        return [0] * len(paths)
     from mujoco.mjx._src.types import tree_path_to_attr_str
     from mujoco.mjx.warp import types as wt
 
-    def ax(p, _):
-        k = tree_path_to_attr_str(p)
+    def ax(p):
+        if getattr(p[0], "name", None) != "data":
+            return 0
+        k = tree_path_to_attr_str(p[1:])
         return 0 if wt._BATCH_DIM["Data"].get(k) and (wt._NDIM["Data"].get(k) or 0) > 0 else None
-    return jax.tree_util.tree_map_with_path(ax, data)
+    return [ax(p) for p in paths]
+
+def vmap_state(f, axes, treedef, state_out=True):
+    """jax.vmap of f(state, x) over a State whose leaves have the per-leaf axes above."""
+    def flat(leaves, x):
+        y = f(jax.tree_util.tree_unflatten(treedef, leaves), x)
+        return jax.tree_util.tree_leaves(y) if state_out else y
+    def g(s, x):
+        y = jax.vmap(flat, in_axes=(axes, 0), out_axes=axes if state_out else 0)(jax.tree_util.tree_leaves(s), x)
+        return jax.tree_util.tree_unflatten(treedef, y) if state_out else y
+    return g
 
 def c_rate(m, env, frames, batch=64, threads=2):
     from mujoco import rollout
@@ -140,10 +155,11 @@ for variant in a.variants.split(";"):
     rng = np.random.default_rng(0)
     targets = np.tile(np.asarray(d0.ctrl, np.float32), (a.frames, b, 1))
     targets[:, :, :2] = rng.uniform(env0.config.low, env0.config.high, (a.frames, b, 2))
-    axes = menv.State(data_axes(data0, impl), 0)
-    bdata = jax.tree_util.tree_map(lambda a, x: x if a is None else jnp.broadcast_to(x, (b,) + x.shape), axes.data, data0,
-                                   is_leaf=lambda x: x is None)
-    states = menv.State(bdata, jnp.broadcast_to(jnp.asarray(d0.ctrl, jnp.float32), (b, m.nu)))
+    state0 = menv.State(data0, jnp.asarray(d0.ctrl, jnp.float32))
+    leaves0, treedef = jax.tree_util.tree_flatten(state0)
+    axes = leaf_axes(state0, impl)
+    states = jax.tree_util.tree_unflatten(treedef, [x if ax is None else jnp.broadcast_to(x, (b,) + x.shape)
+                                                    for ax, x in zip(axes, leaves0)])
     maxd = env0.config.servo_speed * m.opt.timestep
     cam_id = m.camera(puppet.CAMERA).id; site = m.site(puppet.MARKER_SITE).id
     focal = puppet.focal_px(m); W, H = puppet.camera_size(m)
@@ -160,8 +176,8 @@ for variant in a.variants.split(";"):
     @jax.jit
     def run(s, tg):
         def frame(s, x):
-            s = jax.vmap(step, in_axes=(axes, 0), out_axes=axes)(s, x)
-            return s, jax.vmap(observe, in_axes=(axes,))(s)
+            s = vmap_state(step, axes, treedef)(s, x)
+            return s, vmap_state(lambda s, _: observe(s), axes, treedef, state_out=False)(s, x)
         return jax.lax.scan(frame, s, tg)
     tg = jnp.asarray(targets)
     t = time.perf_counter(); s, uv = run(states, tg); jax.block_until_ready(uv); comp = time.perf_counter() - t

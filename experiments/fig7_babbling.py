@@ -14,6 +14,7 @@ import json
 import os
 import sys
 import tempfile
+import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -46,6 +47,9 @@ def get_config(argv=None):
     ap.add_argument("--trials", type=int, default=1000)
     ap.add_argument("--fit", type=int, default=4, help="inverse models to fit and check (first finished puppets)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--iterations", type=int, default=4, help="physics: constraint solver (and line-search) iterations")
+    ap.add_argument("--integrator", default="implicitfast", help="physics: implicitfast (the asset's) or euler")
+    ap.add_argument("--impl", default="jax", help="MJX implementation: jax, or warp (MuJoCo Warp; needs mujoco-mjx[warp])")
     ap.add_argument("--out", default="results/fig7")
     return ap.parse_args(argv)
 
@@ -73,10 +77,13 @@ def run(cfg) -> dict:
     from cpgjax.marionette import env as menv
     from cpgjax.marionette import puppet
 
-    env = menv.make()
+    env = menv.make(menv.EnvConfig(iterations=cfg.iterations, ls_iterations=cfg.iterations, integrator=cfg.integrator, impl=cfg.impl))
     path = desired_path(cfg.shape, size=cfg.size)
     bcfg = bab.BabbleConfig(batch=cfg.batch, trials=cfg.trials)
+    t0 = time.perf_counter()
     log = bab.babble(jax.random.PRNGKey(cfg.seed), env, path, bcfg)
+    seconds = time.perf_counter() - t0  # compile included
+    steps = cfg.batch * (bcfg.start_trials + bcfg.trials) * bcfg.settle_frames * env.substeps
     size = bab.path_size(log.path)
     finished = np.flatnonzero(log.done)
     errors = {}
@@ -115,7 +122,9 @@ def run(cfg) -> dict:
     plt.close(fig)
     result = {
         "shape": cfg.shape, "path_size_px": size, "batch": cfg.batch, "trials": cfg.trials,
+        "physics": {"iterations": cfg.iterations, "integrator": cfg.integrator, "impl": cfg.impl},
         "success_rate": float(np.mean(log.done)), "trials_used": log.trials_used.tolist(),
+        "babbling_seconds": seconds, "puppet_steps": steps, "puppet_steps_per_s": steps / seconds, "device": str(jax.devices()[0]),
         "reprojection": {str(b): {"mean_px": float(e.mean()), "max_px": float(e.max()), "max_pct_of_size": float(100 * e.max() / size), "mean_pct_of_size": float(100 * e.mean() / size)} for b, e in errors.items()},
     }
 

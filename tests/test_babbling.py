@@ -43,3 +43,16 @@ def test_babbling_small_batch_converges_and_inverse_reprojects():
         inv = bab.fit_inverse(log, puppet_index=b)
         err = np.linalg.norm(bab.reprojection(env, inv, log.path) - log.path, axis=1)
         assert err.mean() <= 0.02 * size
+
+
+@pytest.mark.slow
+def test_babbling_runs_on_mujoco_warp_like_on_jax():
+    """The vmapped babbler on MJX's MuJoCo Warp implementation (Warp's CPU backend here):
+    some Warp Data fields are per model and must stay unbatched; the log matches the JAX one."""
+    pytest.importorskip("warp", reason="mujoco-mjx[warp] is part of the test extra; install it with pip install -e '.[test]'")
+    path = _circle()
+    cfg = bab.BabbleConfig(batch=2, trials=3, settle_frames=3)
+    logs = [bab.babble(jax.random.PRNGKey(0), menv.make(menv.EnvConfig(impl=impl)), path, cfg) for impl in ("jax", "warp")]
+    assert logs[1].marker.shape == logs[0].marker.shape and np.isfinite(logs[1].marker).all()
+    assert np.abs(logs[1].marker - logs[0].marker).max() < 0.5  # px, with the same moves tried (same keys)
+    assert (logs[1].command == logs[0].command).mean() > 0.9

@@ -88,10 +88,9 @@ def test_bad_config_raises(env):
 _ROLL = {}
 
 
-@pytest.mark.slow
-def test_mjx_matches_mujoco_and_stays_finite(env):
+def _mjx_vs_c(env, T=20, tol_px=0.05, tol_q=1e-3):
     """Same model, same commands: MJX (float32, vmapped) tracks C MuJoCo."""
-    T, B = 20, 2
+    B = 2
     rng = np.random.default_rng(1)
     starts = np.stack([np.asarray(env.commands(jnp.array(c))) for c in ([0.06, 0.15], [0.02, 0.2])])
     targets = np.repeat(starts[:, None], T, axis=1)
@@ -109,17 +108,39 @@ def test_mjx_matches_mujoco_and_stays_finite(env):
 
         return jax.lax.scan(frame, s, targets)
 
+    key = (env.config.impl, env.config.integrator)
     with jax.enable_x64(False):
-        if "f" not in _ROLL:
-            _ROLL["f"] = jax.jit(jax.vmap(roll))
-        state, uv_mjx = _ROLL["f"](jnp.asarray(starts, jnp.float32), jnp.asarray(targets, jnp.float32))
+        if key not in _ROLL:
+            _ROLL[key] = jax.jit(jax.vmap(roll))
+        state, uv_mjx = _ROLL[key](jnp.asarray(starts, jnp.float32), jnp.asarray(targets, jnp.float32))
     uv_mjx = np.asarray(uv_mjx)
     assert np.isfinite(uv_mjx).all() and np.isfinite(np.asarray(state.data.qpos)).all()
     for b in range(B):
         d = menv.mj_reset_to(env, starts[b])
         uv_c = menv.mj_replay(env, d, targets[b])  # continues from the reset's setpoints
-        assert np.abs(uv_mjx[b] - uv_c).max() < 0.05  # px
-        assert np.abs(np.asarray(state.data.qpos[b]) - d.qpos).max() < 1e-3
+        assert np.abs(uv_mjx[b] - uv_c).max() < tol_px  # px
+        assert np.abs(np.asarray(state.data.qpos[b]) - d.qpos).max() < tol_q
+
+
+@pytest.mark.slow
+def test_mjx_matches_mujoco_and_stays_finite(env):
+    _mjx_vs_c(env)
+
+
+@pytest.mark.slow
+def test_mujoco_warp_matches_mujoco():
+    """MJX's MuJoCo Warp implementation (here on Warp's CPU backend; the same kernels run on a
+    GPU), with the Euler integrator the fast GPU settings may use: the same physics as C."""
+    pytest.importorskip("warp", reason="mujoco-mjx[warp] is part of the test extra; install it with pip install -e '.[test]'")
+    _mjx_vs_c(menv.make(menv.EnvConfig(impl="warp", integrator="euler")), T=10)
+
+
+def test_physics_options_reach_c_and_bad_ones_raise():
+    m = menv.make(menv.EnvConfig(integrator="euler", iterations=2, ls_iterations=3)).mj_model
+    assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER and m.opt.iterations == 2 and m.opt.ls_iterations == 3
+    for bad in (dict(integrator="rk4"), dict(impl="cuda"), dict(solver="pgs")):
+        with pytest.raises(InputError):
+            menv.make(menv.EnvConfig(**bad))
 
 
 def test_renders_headless_without_mujoco_gl_set():

@@ -48,7 +48,6 @@ import numpy as np
 from cpgjax.errors import InputError
 from cpgjax.maps import mlp
 from cpgjax.marionette import env as menv
-from cpgjax.marionette.env import mjx  # imported quietly by cpgjax.marionette
 from cpgjax.marionette import puppet
 
 
@@ -129,7 +128,7 @@ def _babbler(env: menv.Env, config: BabbleConfig, n_path: int):
     # building it once keeps mjx.forward out of the compiled graph.
     d0 = mujoco.MjData(m)
     mujoco.mj_forward(m, d0)
-    data0 = mjx.put_data(m, d0)
+    data0 = env.put_data(d0)
     n_total = config.start_trials + config.trials
 
     def hold(state, target):

@@ -12,7 +12,8 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 # mujoco.mjx prints notes about its optional Warp backend on import ("Failed to import
-# warp"); we do not use Warp, and stdout carries our JSON reports: swallow them.
+# warp") where warp-lang is absent; stdout carries our JSON reports: swallow them.
+# (EnvConfig(impl="warp") checks for Warp itself and says how to install it.)
 with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
     from mujoco import mjx  # noqa: F401
 

@@ -13,11 +13,18 @@ position actuator is limited to its stall force by ``forcerange``.
     uv = env.observe(state)                     # exact marker pixel(s)
     jax.vmap(env.step)(states, actions)         # a batch of puppets
 
+With ``impl="warp"`` (MuJoCo Warp's CUDA kernels; CPU too, slowly) some Data
+fields stay per model (sparsity indices) and must not carry a batch axis: build
+the states inside the vmapped function (``jax.vmap(env.reset)(keys)``, or start
+from one unbatched ``env.put_data(d)`` closed over), not by broadcasting all
+leaves outside it.
+
 MJX fails under ``jax_enable_x64`` (integer index fields mix widths in
 ``scan``): call it with x64 off.
 """
 from __future__ import annotations
 
+import importlib.util
 from typing import Callable, NamedTuple
 
 import jax
@@ -47,6 +54,9 @@ class EnvConfig(NamedTuple):
     marker_rgb: tuple = puppet.MARKER_RGB
     marker_rgb_right: tuple = puppet.MARKER_RGB_RIGHT
     markers: tuple = (puppet.MARKER_SITE,)  # marker sites ``observe`` projects, in this order (the others' stickers are hidden)
+    integrator: str = "implicitfast"  # MuJoCo integrator, "implicitfast" (the asset's) or "euler" (MJX and C alike)
+    impl: str = "jax"  # MJX implementation: "jax", or "warp" (MuJoCo Warp kernels; needs mujoco-mjx[warp])
+    njmax: int = 64  # constraint rows MuJoCo Warp allocates per puppet (the strings and joint limits need 30 at most)
 
 
 def default_config() -> EnvConfig:
@@ -68,24 +78,41 @@ class Env(NamedTuple):
     step: Callable  # (State, action (8,)) -> State
     observe: Callable  # State -> (2m,) pixels (u, v) of the m observed markers
     commands: Callable  # active values (k,) -> full command (8,)
+    put_data: Callable  # mujoco.MjData -> mjx.Data in the env's MJX implementation
 
 
 SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
+INTEGRATORS = {"implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST, "euler": mujoco.mjtIntegrator.mjINT_EULER}
+IMPLS = ("jax", "warp")
 
 
 def mj_model(config: EnvConfig | None = None, path=None) -> mujoco.MjModel:
     """The plain MuJoCo model with the env's solver options applied."""
     config = default_config() if config is None else config
+    _check_options(config)
     m = puppet.load(path, marker_rgb=config.marker_rgb, marker_rgb_right=config.marker_rgb_right, markers=config.markers)
     m.opt.iterations = int(config.iterations)
     m.opt.ls_iterations = int(config.ls_iterations)
     m.opt.solver = SOLVERS[config.solver]
+    m.opt.integrator = INTEGRATORS[config.integrator]
     return m
 
 
-def _check(config: EnvConfig, m: mujoco.MjModel, name: str = "the puppet model") -> int:
+def _check_options(config: EnvConfig) -> None:
     if config.solver not in SOLVERS:
         raise InputError(f"solver {config.solver!r} is not one MJX runs: use {' or '.join(SOLVERS)}")
+    if config.integrator not in INTEGRATORS:
+        raise InputError(f"integrator {config.integrator!r} is not offered: use {' or '.join(INTEGRATORS)}")
+    if config.impl not in IMPLS:
+        raise InputError(f"MJX implementation {config.impl!r} is unknown: use {' or '.join(IMPLS)}")
+    if config.impl == "warp":
+        if importlib.util.find_spec("warp") is None:
+            raise InputError("impl='warp' needs MuJoCo Warp: pip install 'mujoco-mjx[warp]' (warp-lang), or use impl='jax'")
+        if config.njmax < 1:
+            raise InputError(f"njmax {config.njmax} must be at least 1 (constraint rows per puppet)")
+
+
+def _check(config: EnvConfig, m: mujoco.MjModel, name: str = "the puppet model") -> int:
     n = round(config.control_dt / m.opt.timestep)
     if n < 1 or abs(n * m.opt.timestep - config.control_dt) > 1e-9:
         raise InputError(f"control_dt {config.control_dt} s is not a whole number of {m.opt.timestep} s physics steps: pick a multiple")
@@ -117,7 +144,8 @@ def make(config: EnvConfig | None = None, path=None) -> Env:
     config = default_config() if config is None else config
     m = mj_model(config, path)
     substeps = _check(config, m, "the built-in marionette" if path is None else str(path))
-    model = mjx.put_model(m)
+    model = mjx.put_model(m, impl=config.impl)
+    sizes = {"njmax": int(config.njmax)} if config.impl == "warp" else {}
     cam_id = m.camera(puppet.CAMERA).id
     sites = [m.site(s).id for s in config.markers]
     site_ix = sites[0] if len(sites) == 1 else jnp.asarray(sites)
@@ -148,7 +176,7 @@ def make(config: EnvConfig | None = None, path=None) -> Env:
     def start(spools) -> State:
         # Spools start where they are commanded, so no string is yanked; the
         # puppet then settles from hanging straight down.
-        data = mjx.make_data(model)
+        data = mjx.make_data(m, impl=config.impl, **sizes)
         data = data.replace(qpos=data.qpos.at[spool_q].set(spools), ctrl=spools)
         return State(mjx.forward(model, data), spools)
 
@@ -172,7 +200,10 @@ def make(config: EnvConfig | None = None, path=None) -> Env:
         uv = puppet.project(d.cam_xpos[cam_id], d.cam_xmat[cam_id], d.site_xpos[site_ix], focal, width, height, xp=jnp)
         return uv.reshape(-1)
 
-    return Env(config, m, model, substeps, reset, reset_to, step, observe, commands)
+    def put_data(d: mujoco.MjData) -> mjx.Data:
+        return mjx.put_data(m, d, impl=config.impl, **sizes)
+
+    return Env(config, m, model, substeps, reset, reset_to, step, observe, commands, put_data)
 
 
 # --- the same physics in plain MuJoCo -------------------------------------------
