@@ -27,6 +27,23 @@ def test_bad_paths_raise():
         bab.resample_closed(np.zeros((2, 2)), 4.0)
 
 
+def test_inverse_pairs_skip_slack_settings_and_the_approach():
+    """A kept move that reels a slack string in (picture unchanged, command changed) supersedes
+    the setting before it; pairs logged on the way to the path are not training pairs either."""
+    #                 t:   0        1        2        3 (tried)  4        5        6
+    marker = np.array([[0, 0], [0, 0], [0, 0], [1, 0], [1, 0.5], [1, 0.01], [2, 0]], float)[None]
+    command = np.array([[5, 5], [5, 6], [5, 9], [6, 9], [7, 9], [6, 12], [7, 12]], float)[None] * 1e-3
+    accepted = np.array([[True, True, True, True, False, True, True]])
+    goal_index = np.array([[0, 1, 1, 1, 1, 2, 2]])  # one approach goal, then path goals
+    n = marker.shape[1]
+    log = bab.BabbleLog(command, marker, marker.copy(), goal_index, accepted, np.ones((1, n), bool), np.array([True]),
+                        np.array([n]), np.zeros((1, 2)), np.array([1]), np.array([0]), _circle(), bab.BabbleConfig())
+    x, y = bab.interesting(log, 0)
+    # t0: the approach; t1: reeled on at t2 with no change in the picture; t3: the same at t5.
+    assert np.allclose(y * 1e3, [[5, 9], [7, 9], [6, 12], [7, 12]])
+    assert np.allclose(x, marker[0, [2, 4, 5, 6]])
+
+
 @pytest.mark.slow
 def test_babbling_small_batch_converges_and_inverse_reprojects():
     env = menv.make()

@@ -35,6 +35,12 @@ the arm (the elbow bends one way only), so along the path the servo settings
 are one continuous function of the marker position, which is what the MLP
 learns. Continuity does the rest: moves are small and each starts from the
 last kept setting, so the trail never jumps between settings.
+The training pairs keep to that branch: a kept setting that the next kept move
+replaced without changing the picture (within ``neutral`` px: a slack string
+being reeled in) is left out, and so are the pairs logged on the way to the
+path (its entry point comes back as the lap's last goal). Without these rules
+one trail in 32 taught the MLP a 60 mm average of slack and taut settings at
+its entry point (reprojection 3.2 % of the path's size; 1.45 % with them).
 """
 from __future__ import annotations
 
@@ -239,16 +245,38 @@ def babble(key, env: menv.Env, visual_path, config: BabbleConfig | None = None) 
 
 def interesting(log: BabbleLog, puppet_index: int | None = None, sweep_only: bool = True):
     """(marker [n, 2], command [n, k]) pairs logged within ``interesting`` px
-    of their temporary goal; ``sweep_only`` keeps those of goals on the path.
+    of their temporary goal; ``sweep_only`` keeps those of the path goals (the
+    entry point comes back as the lap's last goal). A kept pair that the next
+    kept move superseded without changing the picture (a slack string reeled
+    in, within ``neutral`` px) is left out: its command is the slack branch.
     ``puppet_index`` None pools every puppet."""
     near = log.active & (np.linalg.norm(log.marker - log.goal, axis=-1) < log.config.interesting)
     if sweep_only:
-        near &= log.goal_index >= log.n_approach[:, None] - 1
+        near &= log.goal_index >= log.n_approach[:, None]
+    near &= ~_slack_superseded(log)
     if puppet_index is not None:
         mask = np.zeros_like(near)
         mask[puppet_index] = near[puppet_index]
         near = mask
     return log.marker[near], log.command[near]
+
+
+def _slack_superseded(log: BabbleLog) -> np.ndarray:
+    """[B, T] True on the trials whose setting a later kept move replaced
+    while the marker stayed within ``neutral`` px of where it was."""
+    acc = log.accepted & log.active
+    t = np.arange(acc.shape[1])
+    last = np.maximum.accumulate(np.where(acc, t, -1), axis=1)  # latest kept trial up to t
+    prev = np.concatenate([np.full((acc.shape[0], 1), -1), last[:, :-1]], axis=1)  # ... before t
+    rows = np.arange(acc.shape[0])[:, None]
+    p = np.maximum(prev, 0)
+    still = np.linalg.norm(log.marker - log.marker[rows, p], axis=-1) < log.config.neutral
+    moved = np.any(log.command != log.command[rows, p], axis=-1)
+    hit = acc & (prev >= 0) & still & moved
+    out = np.zeros_like(acc)
+    b, tt = np.nonzero(hit)
+    out[b, p[b, tt]] = True
+    return out
 
 
 class InverseModel(NamedTuple):
