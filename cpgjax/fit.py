@@ -34,6 +34,10 @@ regularisers. A 90-step attempt comes first where few starts fail, then
 450-step attempts at the full and half step size while the check still falls
 short. Refined maps are kept only if more of the check's starts recover (then:
 faster) and the cycle stays within REFINE_MAX_NRMSE of the demo's.
+Where even the refined fit misses the check (starts left behind, or a learned
+cycle more than CHECK_GAP of the size off the demo's: an open-loop fit that cut
+a tight bend), the maps are trained once more from other initial weights
+(``retries``) and the better fit by the same check is kept.
 """
 from __future__ import annotations
 
@@ -84,6 +88,7 @@ class FitConfig(NamedTuple):
     refine_lr: float = 1e-3  # peak learning rate of the refinement
     refine_anchor: float = 0.3  # weight of on-cycle rollouts tracking the cycle in phase (keeps shape and speed)
     refine_weight: float = 10.0  # weight of the open-loop tube-flow loss (keeps the cycle and period)
+    retries: int = 1  # full re-trainings (other initial maps) where the check still misses a target after refining
 
 
 def default_config(**overrides) -> FitConfig:
@@ -221,11 +226,19 @@ def tube_loss(pr: _Problem, cfg: FitConfig, mp, batch):
     return lb + cfg.forward_weight * lf
 
 
-def train(key, pr: _Problem, cfg: FitConfig):
-    """Jointly fit f1 and f2 on the tube flow. Returns (maps {"forward", "backward"}, final loss)."""
+def train(key, pr: _Problem, cfg: FitConfig, program=None):
+    """Jointly fit f1 and f2 on the tube flow. Returns (maps {"forward", "backward"}, final loss).
+    ``program``: ``train_program(pr, cfg)``'s result, to train again without compiling again."""
     d = pr.tb.c.shape[1]
     k1, k2, kd = jax.random.split(key, 3)
     maps = {"forward": mlp.init(k1, d, d, cfg.width), "backward": mlp.init(k2, d, d, cfg.width)}
+    run = train_program(pr, cfg) if program is None else program
+    mp, loss = run(maps, kd)
+    return mp, float(loss)
+
+
+def train_program(pr: _Problem, cfg: FitConfig):
+    """The jit-compiled training loop: (initial maps, key) -> (maps, mean loss of the last 100 steps)."""
     tx = optax.adam(optax.warmup_cosine_decay_schedule(0.0, cfg.lr, min(200, cfg.steps // 10), cfg.steps, cfg.lr * 0.01))
 
     @jax.jit
@@ -240,8 +253,7 @@ def train(key, pr: _Problem, cfg: FitConfig):
         (mp, _), losses = jax.lax.scan(body, (mp, tx.init(mp)), jax.random.split(key, cfg.steps))
         return mp, jnp.mean(losses[-100:])
 
-    mp, loss = run(maps, kd)
-    return mp, float(loss)
+    return run
 
 
 def displaced(key, tb: _Tables, n: int, lo: float, hi: float):
@@ -255,12 +267,13 @@ def displaced(key, tb: _Tables, n: int, lo: float, hi: float):
     return tb.c[i] + a[:, None] * jnp.einsum("ndk,nk->nd", tb.frame[i], nu)
 
 
-def closed_loop_loss(pr: _Problem, cfg: FitConfig, poly, mp, x0, i_on):
+def closed_loop_loss(pr: _Problem, cfg: FitConfig, poly, mp, x0, i_on, anchor=None):
     """Rollouts (refine_method in phase time, 2 pi per period) from displaced starts x0 [N, D] and from
     cycle samples c[i_on] [K]. A displaced rollout must keep its distance to the closed polyline
     ``poly`` under max(d0 exp(-t / tau), floor): mean log(1 + (excess / d0)^2). An on-cycle rollout must
     track the cycle in phase, x(t) = c(phi0 + t): mean |x - c|^2 / (1 % of size)^2. Without that
-    anchor the cheapest way to stop escaping rollouts is to slow the whole flow down."""
+    anchor the cheapest way to stop escaping rollouts is to slow the whole flow down. ``anchor``: its
+    weight (default cfg.refine_anchor)."""
     from cpgjax.basin.reference import distance_batch
 
     m = pr.tb.c.shape[0]
@@ -281,7 +294,7 @@ def closed_loop_loss(pr: _Problem, cfg: FitConfig, poly, mp, x0, i_on):
     l_disp = jnp.mean(jnp.log1p((jax.nn.relu(d - env) / d0[None]) ** 2))  # log: escaped rollouts don't swamp it
     target = pr.tb.c[(i_on[None] + di * jnp.arange(1, n_steps + 1)[:, None]) % m]  # [n_steps, K, D]
     l_on = jnp.mean(jnp.sum((on - target) ** 2, -1)) / (0.01 * pr.size) ** 2
-    return l_disp + cfg.refine_anchor * l_on
+    return l_disp + (cfg.refine_anchor if anchor is None else anchor) * l_on
 
 
 REFINE_ATTEMPTS = (1.0, 0.5)  # learning-rate scales of the full-length attempts (after the short one)
@@ -291,6 +304,7 @@ REFINE_MAX_NRMSE = 0.004  # a refined cycle further than this from the demo's (o
 REFINE_MEDIAN = 0.10  # attempts stop once every check start recovers with this median (periods) or less
 REFINE_SHORT_FROM = 0.95  # the short attempt runs only where at least this fraction recovers open-loop
 CHECK_GAP = 0.02  # the fit warns where its learned cycle is further than this (of size) from the demo's (Hausdorff)
+REFINE_GAP_ANCHOR = 3.0  # on-cycle weight of a refinement that mends a learned cycle further than CHECK_GAP off
 
 
 def refine_lengths(cfg: FitConfig) -> tuple[int, int]:
@@ -318,19 +332,19 @@ def _refine_tx():
 
 def refine_program(pr: _Problem, cfg: FitConfig, maps):
     """One compiled segment of the refinement loop:
-    (maps, adam state, key, poly, lr_scale, first step, total steps) -> (maps, adam state, losses [seg, 2]).
+    (maps, adam state, key, poly, lr_scale, first step, total steps, anchor weight) -> (maps, adam state, losses [seg, 2]).
 
     ``maps`` gives only the structure; ``poly`` is a Polyline of REFINE_VERTICES vertices. An
     attempt of n steps runs n / seg segments, its state carried from one to the next."""
     seg = refine_lengths(cfg)[1]
     tx = _refine_tx()
 
-    def run(mp, st, key, poly, lr_scale, t0, total):
+    def run(mp, st, key, poly, lr_scale, t0, total, anchor):
         def loss_fn(m, k):
             k_x, k_t, k_on = jax.random.split(k, 3)
             x0 = displaced(k_x, pr.tb, cfg.refine_batch, cfg.refine_lo * pr.size, cfg.refine_hi * pr.size)
             i_on = jax.random.randint(k_on, (cfg.refine_batch // 4,), 0, pr.tb.c.shape[0])
-            lc = closed_loop_loss(pr, cfg, poly, m, x0, i_on)
+            lc = closed_loop_loss(pr, cfg, poly, m, x0, i_on, anchor)
             lt = tube_loss(pr, cfg, m, sample(k_t, pr.tb, cfg.batch, cfg, pr.base_radius))
             return lc + cfg.refine_weight * lt, jnp.stack([lc, lt])
 
@@ -354,11 +368,11 @@ def refine_program(pr: _Problem, cfg: FitConfig, maps):
     abstract = lambda t: jax.tree_util.tree_map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype), t)  # noqa: E731
     scalar = jax.ShapeDtypeStruct((), jnp.float32)
     return jax.jit(run).lower(abstract(maps), abstract(tx.init(maps)), jax.ShapeDtypeStruct((2,), jnp.uint32), poly,
-                              scalar, scalar, scalar).compile()
+                              scalar, scalar, scalar, scalar).compile()
 
 
 def refine(key, pr: _Problem, cfg: FitConfig, maps, learned: np.ndarray, program=None, lr_scale: float = 1.0,
-           steps: int | None = None):
+           steps: int | None = None, anchor: float | None = None):
     """Closed-loop refinement of both maps: Adam on closed_loop_loss + refine_weight * tube_loss.
 
     Distances are to ``learned`` [n, D], the open-loop fit's limit cycle in normalised units (what
@@ -369,7 +383,8 @@ def refine(key, pr: _Problem, cfg: FitConfig, maps, learned: np.ndarray, program
     rate warms up and decays over it. ``program``: ``refine_program``'s result, if compiled
     ahead. Returns (maps, mean [closed-loop, tube-flow] loss over the first and last 10 % of the
     steps); maps is None where the attempt diverged (the tube-flow loss of a segment above
-    REFINE_ABORT times the first segment's, or not finite) and was stopped there."""
+    REFINE_ABORT times the first segment's, or not finite) and was stopped there. ``anchor``: the
+    on-cycle term's weight (default cfg.refine_anchor; the fit raises it to mend a cycle's shape)."""
     from cpgjax.basin.reference import coarse_polyline
 
     steps = cfg.refine_steps if steps is None else steps
@@ -383,7 +398,7 @@ def refine(key, pr: _Problem, cfg: FitConfig, maps, learned: np.ndarray, program
     key = jnp.asarray(key, jnp.uint32)
     for i in range(steps // seg):
         mp, st, lc = program(mp, st, jax.random.fold_in(key, i), poly, jnp.float32(lr_scale), jnp.float32(i * seg),
-                             jnp.float32(steps))
+                             jnp.float32(steps), jnp.float32(cfg.refine_anchor if anchor is None else anchor))
         losses.append(np.asarray(lc))
         tube = losses[-1][:, 1].mean()
         if not np.isfinite(tube) or tube > REFINE_ABORT * losses[0][:, 1].mean():
@@ -416,7 +431,7 @@ def cycle_gap(c: np.ndarray, learned: np.ndarray, size: float) -> float:
 def check_warning(info: dict, name: str) -> str | None:
     """One line for the user where the fit's own check (info["check"]) misses the targets, else None."""
     ck = info.get("check")
-    if not ck or (ck["recovered"] >= 1.0 and ck["gap"] <= CHECK_GAP):
+    if not ck or _passes(ck):
         return None
     return (f"warning: {name}: the fit's own check found {ck['recovered']:.1%} of {ck['starts']} displaced starts "
             f"recovering and the learned cycle up to {ck['gap']:.1%} of the size off the demo's; fit again with "
@@ -472,7 +487,8 @@ def fit_cycle(cycle_fit: demonstration.CycleFit, rate: float, *, config: FitConf
     make_model = model_builder(c, band, osc, base_params, dt_base, contraction, center, scale)
     ahead = _Ahead(pr, cfg, make_model)
     try:  # a process must not exit while that thread is inside XLA: stop it, or let it finish
-        maps, loss = train(key, pr, cfg)
+        program = train_program(pr, cfg)
+        maps, loss = train(key, pr, cfg, program)
         ahead.wait("period")
         if not np.isfinite(loss):
             raise InputError(f"{name}: training diverged (loss {loss}); try another --seed or a smaller learning rate")
@@ -484,40 +500,84 @@ def fit_cycle(cycle_fit: demonstration.CycleFit, rate: float, *, config: FitConf
         model = _rescaled(make_model(maps, 2 * np.pi / c.period, meta), name)
         meta["info"]["refine"] = None
         meta["info"]["check"] = None
+        meta["info"]["retries"] = None
         if cfg.refine_steps > 0:
             model = _refined(model, pr, cfg, maps, jax.random.fold_in(key, 1), name, ahead)
+            tried, kept = [{"retry": 0, "check": model.meta["info"]["check"], "refine": model.meta["info"]["refine"]}], 0
+            # Rarely the open-loop fit settles on a cycle that cuts a tight bend, which the
+            # refinement (made for attraction, and held to the fitted shape) cannot mend: train again
+            # from other initial maps and keep the better of the two by the same check.
+            for r in range(cfg.retries):
+                if _passes(model.meta["info"]["check"]):
+                    break
+                k = jax.random.fold_in(key, 2 + r)
+                maps_r, loss_r = train(k, pr, cfg, program)
+                if not np.isfinite(loss_r):
+                    continue
+                meta_r = copy.deepcopy(meta)
+                meta_r["info"]["loss"] = loss_r
+                try:
+                    cand = _rescaled(make_model(maps_r, 2 * np.pi / c.period, meta_r), name)
+                except InputError:
+                    continue
+                cand = _refined(cand, pr, cfg, maps_r, jax.random.fold_in(k, 1), name)
+                tried.append({"retry": r + 1, "check": cand.meta["info"]["check"], "refine": cand.meta["info"]["refine"]})
+                if _check_score(cand.meta["info"]["check"]) > _check_score(model.meta["info"]["check"]):
+                    model, loss, kept = cand, loss_r, r + 1
+            # Where a retry ran: every fit's check and refinement, and which one was kept.
+            model.meta["info"]["retries"] = {"fits": tried, "kept": kept} if len(tried) > 1 else None
     finally:
         ahead.close()
     return FitResult(model=model, cycle_fit=cycle_fit, loss=loss, seconds=time.perf_counter() - t0)
 
 
+def _refine_score(check: dict):
+    """Order of refinement candidates: passing the check, then more starts recovered, then faster."""
+    return (_passes(check), check["recovered"], -check["median"])
+
+
+def _passes(check: dict) -> bool:
+    return check["recovered"] >= 1.0 and check["gap"] <= CHECK_GAP
+
+
+def _check_score(check: dict):
+    """Order of two fits by their checks: passing, then more starts recovered, then a smaller gap."""
+    return (_passes(check), check["recovered"], -check["gap"])
+
+
 def _refined(model: Model, pr: _Problem, cfg: FitConfig, maps, key, name: str, ahead=None) -> Model:
-    """Refine on the closed loop only where the open-loop fit leaves displaced starts behind, and
-    keep the refined maps only if more of the same check's starts then recover. ``ahead``: the
-    _Ahead compiling the check, if any."""
+    """Refine on the closed loop only where the open-loop fit misses its check (displaced starts
+    left behind, or the learned cycle more than CHECK_GAP off the demo's), and keep refined maps
+    only if they do better by the same check (passing, then more starts recovered, then faster)
+    with the demo's shape kept. ``ahead``: the _Ahead compiling the check, if any."""
     k_check, k_refine = jax.random.split(key)
     if ahead is not None:
         ahead.wait("check")
     before, median, learned = _recovery_check(model, cfg, k_check)
     check = {"starts": cfg.refine_check, "recovered": before, "median": median, "gap": cycle_gap(pr.tb.c, learned, pr.size)}
     model.meta["info"]["check"] = check  # the open-loop maps' check; a kept refinement replaces it
-    if before == 1.0:
+    # Starts left behind: ask for attraction to the learned cycle. A learned cycle off the demo's
+    # (a cut bend): pull rollouts to the demo cycle itself, with the phase anchor REFINE_GAP_ANCHOR.
+    mend = check["gap"] > CHECK_GAP
+    if before == 1.0 and not mend:
         return model
     nrmse = _shape_error(model, learned)
     t0 = time.perf_counter()
-    info = {"recovered_before": before, "recovered_after": None, "kept": False, "attempts": [], "nrmse_before": nrmse}
+    info = {"recovered_before": before, "recovered_after": None, "kept": False, "attempts": [], "nrmse_before": nrmse,
+            "gap_before": check["gap"], "mend_shape": mend}
     # Rollouts can buy attraction by bending the cycle: a candidate must keep the demo's shape.
     max_nrmse = max(REFINE_MAX_NRMSE, nrmse)
-    best = (before, -median)  # more starts recovered, then faster
+    best = _refine_score(check)
     program = refine_program(pr, cfg, maps)
+    target, anchor = (np.asarray(pr.tb.c), REFINE_GAP_ANCHOR) if mend else (learned, cfg.refine_anchor)
     # Where few starts fail, a short attempt usually brings them back. Adam through rollouts can
     # diverge from a poor start; full-length attempts, the second at half the step size (another
-    # key, the same compiled segments), run only while no attempt has reached 100 %.
-    short = refine_lengths(cfg)[0] if before >= REFINE_SHORT_FROM else 0
+    # key, the same compiled segments), run only while no attempt has passed the check.
+    short = refine_lengths(cfg)[0] if before >= REFINE_SHORT_FROM and not mend else 0
     plan = ([(short, 1.0)] if short else []) + [(cfg.refine_steps, s) for s in REFINE_ATTEMPTS]
     for attempt, (steps, lr_scale) in enumerate(plan):
         k = k_refine if attempt == 0 else jax.random.fold_in(k_refine, attempt)
-        new_maps, (first, last) = refine(k, pr, cfg, maps, learned, program, lr_scale, steps)
+        new_maps, (first, last) = refine(k, pr, cfg, maps, target, program, lr_scale, steps, anchor)
         rec = {"steps": steps, "lr_scale": lr_scale, "loss_first": first, "loss_last": last, "recovered": None}
         info["attempts"].append(rec)
         if new_maps is None:
@@ -532,13 +592,14 @@ def _refined(model: Model, pr: _Problem, cfg: FitConfig, maps, key, name: str, a
                 meta=copy.deepcopy(model.meta)), name)
             rec["recovered"], rec["median"], learned_c = _recovery_check(candidate, cfg, k_check)
             rec["nrmse"] = _shape_error(candidate, learned_c)
+            rec["gap"] = cycle_gap(pr.tb.c, learned_c, pr.size)
         except InputError:
             continue
-        if (rec["recovered"], -rec["median"]) > best and rec["nrmse"] <= max_nrmse:
-            best, kept_model = (rec["recovered"], -rec["median"]), candidate
-            kept_check = dict(check, recovered=rec["recovered"], median=rec["median"], gap=cycle_gap(pr.tb.c, learned_c, pr.size))
+        cand_check = dict(check, recovered=rec["recovered"], median=rec["median"], gap=rec["gap"])
+        if _refine_score(cand_check) > best and rec["nrmse"] <= max_nrmse:
+            best, kept_model, kept_check = _refine_score(cand_check), candidate, cand_check
             info.update(recovered_after=rec["recovered"], kept=True, kept_attempt=attempt)
-        if best[0] == 1.0 and -best[1] <= REFINE_MEDIAN:
+        if best[0] and -best[2] <= REFINE_MEDIAN:
             break
     if info["kept"]:
         model = kept_model

@@ -102,6 +102,23 @@ def test_closed_loop_refinement_recovers_displaced_starts():
 
 
 @pytest.mark.slow
+def test_a_fit_that_cuts_a_tight_bend_is_mended():
+    """Drums4 at seed 3: the open-loop fit cuts the demo's tightest bend (Hausdorff ~5-8 % of the
+    size, 98.5 % of displaced starts recovering). The fit's check sees it, refines towards the demo
+    cycle and, where that is not enough, trains again; what it keeps passes the full report."""
+    from tests.conftest import iflow_demo
+
+    res = fit.fit(iflow_demo("Drums", 4), 100.0, name="Drums4", seed=3)
+    info = res.model.meta["info"]
+    assert info["retries"] is not None and not fit._passes(info["retries"]["fits"][0]["check"])
+    assert fit._passes(info["check"]) and fit.check_warning(info, "d") is None
+    rep = report.check(res.model, grid=32, n_tube=256, n_recovery=200)
+    assert rep["recovery"]["recovered_fraction"] == 1.0 and rep["recovery"]["median"] <= 0.10, rep["recovery"]
+    assert rep["orbital_nrmse"] <= 0.005 and rep["hausdorff"] <= 0.02, rep
+    assert rep["period_error"] <= 0.01, rep["period_error"]
+
+
+@pytest.mark.slow
 def test_directional_tube_attracts_displaced_starts_open_loop():
     """Drums3 (6-D) as fitted by default: its tube is narrow only on some sides (a tight bend, a
     near pass), so with the directional reach the open-loop fit alone brings every displaced
@@ -112,6 +129,7 @@ def test_directional_tube_attracts_displaced_starts_open_loop():
     assert res.model.meta["info"]["refine"] is None
     ck = res.model.meta["info"]["check"]  # the fit's own check, as `cpgjax fit` reads it (no warning here)
     assert ck["recovered"] == 1.0 and ck["gap"] <= fit.CHECK_GAP and fit.check_warning(res.model.meta["info"], "d") is None
+    assert res.model.meta["info"]["retries"] is None  # passed: no second training
     rep = report.check(res.model, grid=32, n_tube=256, n_recovery=200)
     assert rep["recovery"]["recovered_fraction"] == 1.0, rep["recovery"]
     assert rep["recovery"]["median"] <= 0.10, rep["recovery"]
@@ -199,6 +217,11 @@ def test_cycle_gap_and_the_fit_warning():
     for bad in ({"recovered": 0.985}, {"gap": 0.048}):
         line = fit.check_warning({"check": dict(good["check"], **bad)}, "Drums4.npy")
         assert line.startswith("warning: Drums4.npy: ") and "--seed" in line and "\n" not in line
+    # Fits and refinement candidates are ordered by the check: passing first, then recovery.
+    ck = good["check"]
+    assert fit._check_score(ck) > fit._check_score(dict(ck, gap=0.03)) > fit._check_score(dict(ck, gap=0.03, recovered=0.99))
+    assert fit._refine_score(ck) > fit._refine_score(dict(ck, recovered=0.995, median=0.05))
+    assert fit._refine_score(ck) > fit._refine_score(dict(ck, median=0.07))
     # The check's recovery quantiles: starts that never recover (inf) keep them inf, never nan.
     from cpgjax.report import _quantile
 
