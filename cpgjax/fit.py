@@ -32,8 +32,10 @@ starts, penalising distance to the learned cycle above a decaying envelope,
 with on-cycle rollouts anchored to the cycle's phase and the tube-flow loss as
 regularisers. A 90-step attempt comes first where few starts fail, then
 450-step attempts at the full and half step size while the check still falls
-short. Refined maps are kept only if more of the check's starts recover (then:
-faster) and the cycle stays within REFINE_MAX_NRMSE of the demo's.
+short. Refined maps are kept only if they do better by the check (passing it, then
+more starts recovered, then faster) and the cycle stays within REFINE_MAX_NRMSE
+of the demo's. A learned cycle off the demo's by more than CHECK_GAP is refined
+towards the demo cycle itself, with the phase anchor raised (REFINE_GAP_ANCHOR).
 Where even the refined fit misses the check (starts left behind, or a learned
 cycle more than CHECK_GAP of the size off the demo's: an open-loop fit that cut
 a tight bend), the maps are trained once more from other initial weights
@@ -502,11 +504,11 @@ def fit_cycle(cycle_fit: demonstration.CycleFit, rate: float, *, config: FitConf
         meta["info"]["check"] = None
         meta["info"]["retries"] = None
         if cfg.refine_steps > 0:
-            model = _refined(model, pr, cfg, maps, jax.random.fold_in(key, 1), name, ahead)
+            compiled = {}  # the refinement program, compiled once where a first refinement needs it
+            model = _refined(model, pr, cfg, maps, jax.random.fold_in(key, 1), name, ahead, compiled)
             tried, kept = [{"retry": 0, "check": model.meta["info"]["check"], "refine": model.meta["info"]["refine"]}], 0
-            # Rarely the open-loop fit settles on a cycle that cuts a tight bend, which the
-            # refinement (made for attraction, and held to the fitted shape) cannot mend: train again
-            # from other initial maps and keep the better of the two by the same check.
+            # Rarely the open-loop fit settles on a cycle that cuts a tight bend and the refinement
+            # does not mend it: train again from other initial maps, keep the better by the check.
             for r in range(cfg.retries):
                 if _passes(model.meta["info"]["check"]):
                     break
@@ -520,7 +522,7 @@ def fit_cycle(cycle_fit: demonstration.CycleFit, rate: float, *, config: FitConf
                     cand = _rescaled(make_model(maps_r, 2 * np.pi / c.period, meta_r), name)
                 except InputError:
                     continue
-                cand = _refined(cand, pr, cfg, maps_r, jax.random.fold_in(k, 1), name)
+                cand = _refined(cand, pr, cfg, maps_r, jax.random.fold_in(k, 1), name, None, compiled)
                 tried.append({"retry": r + 1, "check": cand.meta["info"]["check"], "refine": cand.meta["info"]["refine"]})
                 if _check_score(cand.meta["info"]["check"]) > _check_score(model.meta["info"]["check"]):
                     model, loss, kept = cand, loss_r, r + 1
@@ -545,11 +547,12 @@ def _check_score(check: dict):
     return (_passes(check), check["recovered"], -check["gap"])
 
 
-def _refined(model: Model, pr: _Problem, cfg: FitConfig, maps, key, name: str, ahead=None) -> Model:
+def _refined(model: Model, pr: _Problem, cfg: FitConfig, maps, key, name: str, ahead=None, compiled=None) -> Model:
     """Refine on the closed loop only where the open-loop fit misses its check (displaced starts
     left behind, or the learned cycle more than CHECK_GAP off the demo's), and keep refined maps
     only if they do better by the same check (passing, then more starts recovered, then faster)
-    with the demo's shape kept. ``ahead``: the _Ahead compiling the check, if any."""
+    with the demo's shape kept. ``ahead``: the _Ahead compiling the check, if any; ``compiled``: a
+    dict that keeps the refinement program for the fit's next call."""
     k_check, k_refine = jax.random.split(key)
     if ahead is not None:
         ahead.wait("check")
@@ -568,7 +571,10 @@ def _refined(model: Model, pr: _Problem, cfg: FitConfig, maps, key, name: str, a
     # Rollouts can buy attraction by bending the cycle: a candidate must keep the demo's shape.
     max_nrmse = max(REFINE_MAX_NRMSE, nrmse)
     best = _refine_score(check)
-    program = refine_program(pr, cfg, maps)
+    compiled = {} if compiled is None else compiled
+    if "refine" not in compiled:
+        compiled["refine"] = refine_program(pr, cfg, maps)
+    program = compiled["refine"]
     target, anchor = (np.asarray(pr.tb.c), REFINE_GAP_ANCHOR) if mend else (learned, cfg.refine_anchor)
     # Where few starts fail, a short attempt usually brings them back. Adam through rollouts can
     # diverge from a poor start; full-length attempts, the second at half the step size (another
