@@ -32,6 +32,7 @@ ap.add_argument("--peak-gflops", type=float, default=None, help="override the de
 ap.add_argument("--cpu-devices", type=int, default=None, help="JAX CPU devices (default: one per available core)")
 ap.add_argument("--with-highest", action="store_true", help="GPU: also time the kernel with IEEE fp32 (CUDA-core) GEMMs")
 ap.add_argument("--all-kernels", action="store_true", help="GPU: also time the kernel's other tanh forms and GEMM splitting")
+ap.add_argument("--shape-widths", type=int, nargs="*", default=[64], help="GPU: widths whose kernel shapes to explore")
 ap.add_argument("--json", default=None, help="also write the figures to this JSON file")
 args = ap.parse_args()
 
@@ -136,11 +137,11 @@ def row(name, seconds, starts, steps, fl, extra=""):
             "starts": starts, "steps": steps}
 
 
-def numpy_rollout(params, q, steps, dt):
-    """The same Euler rollout in plain NumPy (batch-major, float32)."""
-    f1 = [(np.asarray(w), np.asarray(b)) for w, b in mlp.layers(params.forward)]
-    f2 = [(np.asarray(w), np.asarray(b)) for w, b in mlp.layers(params.backward)]
-    c, s = np.asarray(params.center), np.asarray(params.scale)
+def numpy_rollout(params, q, steps, dt, dtype=np.float32):
+    """The same Euler rollout in plain NumPy (batch-major; float32, or float64 as the exact yardstick)."""
+    f1 = [(np.asarray(w, dtype), np.asarray(b, dtype)) for w, b in mlp.layers(params.forward)]
+    f2 = [(np.asarray(w, dtype), np.asarray(b, dtype)) for w, b in mlp.layers(params.backward)]
+    c, s = np.asarray(params.center, dtype), np.asarray(params.scale, dtype)
     om, dtb, mu, omb = float(params.omega), float(params.dt_base), params.base_params.mu, params.base_params.omega
     q = q.copy()
 
@@ -153,8 +154,8 @@ def numpy_rollout(params, q, steps, dt):
         p = net(f1, (q - c) / s)
         x, y = p[:, 0], p[:, 1]
         g = mu - (x * x + y * y)
-        p = p + np.stack([-omb * y + x * g, omb * x + y * g], 1).astype(np.float32) * dtb
-        q = q + om * net(f2, p) * s * np.float32(dt)
+        p = p + np.stack([-omb * y + x * g, omb * x + y * g], 1).astype(dtype) * dtb
+        q = q + om * net(f2, p) * s * dtype(dt)
     return q
 
 
@@ -200,9 +201,20 @@ for width in args.widths:
         # they are compared with the reference sweep, not with the S-step baseline.
         q_ref = np.asarray(r(*a, q0)[0])
 
+    # The exact yardstick: a float64 NumPy rollout of the first N64 starts, as many steps as the
+    # sweeps take. The fp32 reference's own distance from it is what "float32 rounding" allows.
+    n64 = min(N, 1 << 14)
+    q64 = numpy_rollout(m.params, np.asarray(q0[:n64], np.float64), plan.n_ckpt * plan.every, float(dt), np.float64)
+    e_ref64 = np.abs(q_ref[:n64] - q64).max(axis=1)
+    res["fp32_reference_vs_float64"] = {"max": float(e_ref64.max()), "p999": float(np.quantile(e_ref64, 0.999)),
+                                        "starts": n64}
+    say(f"  fp32 reference vs float64 ({n64} starts): max {e_ref64.max():.1e}, 99.9 % {np.quantile(e_ref64, 0.999):.1e}")
+
     def agree(q):
-        e = np.abs(np.asarray(q) - q_ref).max(axis=1)
-        return float(e.max()), float(np.mean(e <= 1e-3))
+        q = np.asarray(q)
+        e = np.abs(q - q_ref).max(axis=1)
+        e64 = np.abs(q[:n64] - q64).max(axis=1)
+        return float(e.max()), float(np.mean(e <= 1e-3)), float(e64.max())
 
     # On GPU the fused XLA path is not the sweep's (auto picks the kernel there).
     variants = [] if GPU else [(nd, ()) for nd in sorted({1, len(devs)})]
@@ -210,26 +222,29 @@ for width in args.widths:
         variants.append((len(devs), (("tanh", "xla"),)))
     for nd, opts in variants:
         r = engine._runner("xla", cpg.vector_field, "euler", plan, devs[:nd], opts)
-        err, frac = agree(r(*a, q0)[0])
+        err, frac, err64 = agree(r(*a, q0)[0])
         how = f"{nd} dev"
         if not GPU and CORES > 1:
             how += ", 1 per core" if nd == CORES else ", intra-op threads"
         key = f"fused_xla_{nd}dev" + ("_jnp_tanh" if opts else "")
         res[key] = row(f"fused sweep ({how}{', jnp.tanh' if opts else ''})", timed(lambda: r(*a, q0)), N, S, fl,
-                       f"max|dq| vs reference {err:.1e}, {100 * frac:.2f} % within 1e-3")
+                       f"max|dq| vs reference {err:.1e}, {100 * frac:.2f} % within 1e-3; vs float64 {err64:.1e}")
     if GPU:
         # Kernel variants: (precision, starts per program or None for the default, warps, tanh).
         # First the tanh forms and GEMM splittings at the default shape, then other shapes
         # for the fastest float32-accurate one ("tf32" is one TF32 pass: a speed bound only).
-        def kernel(prec, blk, warps, tanh):
-            key = f"pallas_{prec}_{tanh}" + ("" if blk is None else f"_b{blk}_w{warps}")
+        def kernel(prec, blk, warps, tanh, streams=1):
+            key = f"pallas_{prec}_{tanh}" + ("" if blk is None else f"_b{blk}_w{warps}") + (f"_s{streams}" if streams > 1 else "")
             opts = (("precision", prec), ("num_warps", warps), ("tanh", tanh)) + (() if blk is None else (("block", blk),))
+            opts += (("streams", streams),) if streams > 1 else ()
             try:
                 r = engine._runner("pallas", cpg.vector_field, "euler", plan, devs[:1], opts)
-                err, frac = agree(r(*a, q0)[0])
-                res[key] = row(f"Pallas ({prec}, {tanh}, block {blk or 'default'}, {warps} warps)", timed(lambda: r(*a, q0)),
-                               N, S, fl, f"max|dq| vs reference {err:.1e}, {100 * frac:.2f} % within 1e-3")
-                res[key].update(max_abs_err=err, within_1e3=frac, options=dict(opts))
+                err, frac, err64 = agree(r(*a, q0)[0])
+                res[key] = row(f"Pallas ({prec}, {tanh}, block {blk or 'default'}, {warps} warps"
+                               + (f", {streams} streams)" if streams > 1 else ")"), timed(lambda: r(*a, q0)),
+                               N, S, fl, f"max|dq| vs reference {err:.1e}, {100 * frac:.2f} % within 1e-3; "
+                               f"vs float64 {err64:.1e}")
+                res[key].update(max_abs_err=err, within_1e3=frac, max_abs_err_float64=err64, options=dict(opts))
             except Exception as e:  # report and go on: the other figures still count
                 say(f"  Pallas kernel ({key}) FAILED: {type(e).__name__}: {str(e).splitlines()[0][:300]}")
                 res[key] = {"error": f"{type(e).__name__}: {str(e)[:2000]}"}
@@ -239,32 +254,42 @@ for width in args.widths:
         # 2.5-3.5x slower than libdevice's tanh at width 64 (Triton's IEEE division): --all-kernels.
         # "mufu" is the exp form as inline PTX (ex2/rcp.approx), no IEEE division; "approx" is
         # tanh.approx.f32 (TF32-like error) and, like one TF32 pass, only a speed bound.
-        configs = [("tf32x3", None, 4, t) for t in ("libdevice", "mufu", "approx")]
-        configs += [("tf32", None, 4, t) for t in ("libdevice", "mufu", "approx")]
+        configs = [("tf32x3", None, 4, t) for t in ("libdevice", "mufu")]
+        configs += [("f16x3", None, 4, t) for t in ("libdevice", "mufu", "approx")]
+        configs += [("tf32", None, 4, "approx")]
         if args.all_kernels:
             configs += [("tf32x3", None, 4, t) for t in ("exp", "rational")] + [("tf32x3split", None, 4, "exp")]
         if args.with_highest:
             configs.append(("highest", None, 4, "libdevice"))
         for c in configs:
             kernel(*c)
-        # float32-accurate: every start within 1e-3 of the fp32 reference after one period
-        ok = [v for k, v in res.items() if k.startswith("pallas_") and "error" not in v and v["within_1e3"] == 1.0
-              and v["options"]["precision"] != "tf32" and v["options"]["tanh"] != "approx"]
+        # float32-accurate: as far from the float64 rollout as the fp32 reference is (within 2x),
+        # and as close to the fp32 reference as libdevice's tanhf keeps it (all but 1e-5 of the
+        # starts within 1e-3 after one period; near-separatrix starts amplify any rounding).
+        yard = res["fp32_reference_vs_float64"]["max"]
+
+        def accurate(k, v):
+            return (k.startswith("pallas_") and "error" not in v and v["within_1e3"] >= 1 - 1e-5
+                    and v["max_abs_err_float64"] <= 2 * yard)
+
+        ok = [v for k, v in res.items() if accurate(k, v)]
         if ok:
             best = max(ok, key=lambda v: v["steps_per_s"])["options"]
             # On an H100 (2026-12-13, benchmarks/results/kernel_shapes_h100_*) 64 starts x 4 warps
             # won at width 64; 16-32 starts or 1, 2, 8 warps ran 0.56-1.33 G/s, 128 starts 1.85-2.04.
-            shapes = [(32, 2), (64, 8), (128, 8)]
-            for blk, warps in shapes:
-                kernel(best["precision"], blk, warps, best["tanh"])
-            ok = [v for k, v in res.items() if k.startswith("pallas_") and "error" not in v and v["within_1e3"] == 1.0
-                  and v["options"]["precision"] != "tf32" and v["options"]["tanh"] != "approx"]
+            # Session 8: block x warps x streams (independent slices of a block stepped side by side)
+            # for the fastest accurate form, at width 64 (--shape-widths); elsewhere the default shape.
+            if width in args.shape_widths:
+                for blk, warps, streams in ((64, 8, 1), (128, 4, 1), (128, 8, 1), (256, 8, 1), (128, 4, 2),
+                                            (128, 8, 2), (256, 8, 2), (256, 8, 4)):
+                    kernel(best["precision"], blk, warps, best["tanh"], streams)
+            ok = [v for k, v in res.items() if accurate(k, v)]
             res["pallas_best"] = max(ok, key=lambda v: v["steps_per_s"])
             say(f"  fastest float32-accurate kernel: {res['pallas_best']['options']} "
                 f"{res['pallas_best']['steps_per_s'] / 1e9:.2f} G steps/s")
     nn, ns = 4096, max(5, S // 10)
     qn = np.asarray(q0[:nn])
-    t = time.perf_counter()
+    t = time.perf_counter()  # (qn is float32: the rollout stays float32)
     numpy_rollout(m.params, qn, ns, float(dt))
     res["numpy"] = row("plain NumPy rollout", time.perf_counter() - t, nn, ns, fl)
     save_json()  # after every width: a run cut short still leaves its figures

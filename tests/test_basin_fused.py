@@ -49,7 +49,8 @@ def test_auto_backend_and_custom_field():
 
 @pytest.mark.parametrize("precision,method,tanh", [("tf32x3", "euler", "libdevice"), ("highest", "rk4", "rational"),
                                                   ("tf32x3split", "euler", "exp"), ("tf32x3", "euler", "mufu"),
-                                                  ("tf32", "euler", "approx")])
+                                                  ("tf32", "euler", "approx"), ("f16x3", "euler", "mufu"),
+                                                  ("f16x3", "rk4", "libdevice")])
 def test_kernel_lowers_to_triton(precision, method, tanh):
     """The GPU kernel's Triton lowering runs here (no GPU needed); compiling it to PTX needs the GPU."""
     m = circle_model(width=64)
@@ -62,7 +63,8 @@ def test_kernel_lowers_to_triton(precision, method, tanh):
     assert "xla.gpu.triton" in out.mlir_module()
 
 
-@pytest.mark.parametrize("precision,tanh", [("tf32x3split", "exp"), ("tf32x3", "rational"), ("tf32x3", "mufu")])
+@pytest.mark.parametrize("precision,tanh", [("tf32x3split", "exp"), ("tf32x3", "rational"), ("tf32x3", "mufu"),
+                                           ("f16x3", "mufu")])
 def test_kernel_variants_agree_in_interpret_mode(precision, tanh):
     """The kernel's tanh forms and its written-out tf32x3 give the reference's states (interpret mode)."""
     m = circle_model(width=16)
@@ -71,6 +73,38 @@ def test_kernel_variants_agree_in_interpret_mode(precision, tanh):
     a = basin.sweep(m, starts, backend="reference", **kw)
     b = basin.sweep(m, starts, backend="pallas", chunk=64, options={"precision": precision, "tanh": tanh}, **kw)
     _agree(a, b)
+
+
+def test_f16_split_keeps_float32_accuracy():
+    """f16x3's operands: W*s = hi + lo/2^11 to ~2^-22 of max|W*s| (fp16 alone keeps 2^-11), s a power of two."""
+    rng = np.random.default_rng(0)
+    for scale in (1e-3, 0.3, 40.0):
+        w = jnp.asarray(rng.normal(size=(64, 64)) * scale, jnp.float32)
+        hi, lo, inv = kernels.f16_split(w)
+        assert hi.dtype == lo.dtype == jnp.float16
+        assert np.log2(float(inv)) == np.round(np.log2(float(inv)))  # exact rescaling
+        back = (np.asarray(hi, np.float64) + np.asarray(lo, np.float64) / kernels.F16_LO) * float(inv)
+        err = np.abs(back - np.asarray(w, np.float64)).max() / np.abs(np.asarray(w)).max()
+        assert err < 2.0 ** -22, (scale, err)
+        assert np.abs(np.asarray(hi, np.float64) * float(inv) - np.asarray(w)).max() / np.abs(np.asarray(w)).max() > 2.0 ** -16
+    hi, lo, inv = kernels.f16_split(jnp.zeros((4, 4), jnp.float32))  # all-zero kernel: no NaN scale
+    assert float(inv) == 2.0 ** -kernels.F16_TOP and not np.asarray(hi, np.float32).any()
+    h = jnp.tanh(jnp.asarray(rng.normal(size=(64, 64)) * 3, jnp.float32))
+    a, b = kernels._f16_parts(h)
+    assert np.abs(np.asarray(a, np.float64) + np.asarray(b, np.float64) / kernels.F16_LO - np.asarray(h)).max() <= 2.0 ** -24
+
+
+def test_kernel_streams_agree_in_interpret_mode():
+    """Two slices of each program's block stepped side by side give the same states as one."""
+    m = circle_model(width=16)
+    kw = dict(duration=0.3, tol=0.05)
+    starts = basin.box_starts(m, 100, key=5)
+    a = basin.sweep(m, starts, backend="pallas", chunk=128, options={"block": 64}, **kw)
+    b = basin.sweep(m, starts, backend="pallas", chunk=128, options={"block": 64, "streams": 2}, **kw)
+    np.testing.assert_array_equal(a.final_state, b.final_state)
+    np.testing.assert_array_equal(a.time_to_converge, b.time_to_converge)
+    with pytest.raises(ValueError, match="streams"):
+        basin.sweep(m, starts[:8], backend="pallas", duration=0.05, options={"streams": 3})
 
 
 def test_kernel_rejects_unknown_options():
@@ -169,6 +203,7 @@ def test_kernel_falls_back_where_its_weights_overflow_shared_memory(monkeypatch)
     assert not kernels.supports(ref_mod.as_f32(wide.params))
     assert kernels.supports(ref_mod.as_f32(wide.params), {"precision": "tf32"})
     assert kernels.supports(ref_mod.as_f32(narrow.params))
+    assert kernels.supports(ref_mod.as_f32(wide.params), {"precision": "f16x3"})  # fp16 halves: 128 KiB
     monkeypatch.setattr(fused, "pick", lambda backend, method: "pallas")  # as on a GPU
     assert engine._setup(wide, 64, options={"precision": "tf32x3"}).backend == "xla"
     assert engine._setup(narrow, 64, options={"precision": "tf32x3"}).backend == "pallas"

@@ -214,7 +214,7 @@ def sweep(model, starts, *, duration: float | None = None, dt: float | None = No
     ``backend`` "auto" runs the fused rollout (pallas on a GPU, xla elsewhere), except
     CPU sweeps of at most COMPILE_BOUND starts without ``options``, which run the reference;
     ``options`` go to the fused backend (xla: ``tile``; pallas: ``block``, ``tanh``,
-    ``precision`` = "tf32x3" | "tf32x3split" | "highest" | "tf32", ``num_warps``).
+    ``precision`` = "tf32x3" | "f16x3" | "tf32x3split" | "highest" | "tf32", ``num_warps``, ``streams``).
     """
     t0 = time.perf_counter()
     starts = np.asarray(starts)

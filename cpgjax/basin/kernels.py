@@ -15,6 +15,13 @@ Precision of the hidden GEMMs (``precision``):
 - ``"highest"``: IEEE float32 FMAs (CUDA cores on GPU); interpret mode always
   uses this, since the CPU has no TF32.
 
+- ``"f16x3"``: three fp16 tensor-core products with float32 accumulation, the
+  same split as tf32x3 (fp16 and TF32 both keep 11 significant bits) at twice
+  its tensor-core rate: each hidden kernel is scaled by a power of two into
+  fp16's range and split once per sweep into a high part and a low part
+  (scaled by 2^11, so it stays normal), the activations (tanh outputs, |h| <= 1)
+  likewise in the kernel; hi*hi + 2^-11 (hi*lo + lo*hi), then the power of two
+  back. Half the shared memory of tf32x3 (so width 128 fits);
 - ``"tf32x3split"``: the same three TF32 products, written out: the weights
   are split into TF32 high and low parts once per sweep (not per step) and the
   activations by a round-and-mask in the kernel;
@@ -72,7 +79,7 @@ SMEM_BYTES = 200 * 1024  # shared memory a program may use (an H100 has 227 KiB 
 def smem_bytes(params, precision: str = "tf32x3", block: int | None = None) -> int:
     """Shared memory one program needs, roughly: the hidden kernels it keeps resident (twice, as
     TF32 high and low parts, for the x3 precisions) and two staged [block, width] activations."""
-    copies = 2 if precision in ("tf32x3", "tf32x3split") else 1
+    copies = {"tf32x3": 2, "tf32x3split": 2, "f16x3": 1}.get(precision, 1)
     total, width = 0, 0
     for m in (params.forward, params.backward):
         ls = mlp.layers(m)
@@ -104,12 +111,14 @@ def _pow2(n: int) -> int:
     return 1 << max(0, (int(n) - 1).bit_length())
 
 
-PRECISIONS = ("tf32x3", "tf32x3split", "highest", "tf32")
+PRECISIONS = ("tf32x3", "f16x3", "tf32x3split", "highest", "tf32")
 
 
 def _dot_precision(name: str, interpret: bool):
     if name not in PRECISIONS:
         raise ValueError(f"unknown kernel precision {name!r}; use one of {', '.join(PRECISIONS)}")
+    if name == "f16x3":  # fp16 operands, float32 accumulation: the dtype says it all
+        return None
     if interpret or name == "highest":
         return lax.Precision.HIGHEST
     if name == "tf32x3":
@@ -121,6 +130,26 @@ def _tf32_hi(x):
     """x rounded to TF32 (10 mantissa bits, to nearest): the low 13 bits cleared."""
     bits = lax.bitcast_convert_type(x, jnp.int32)
     return lax.bitcast_convert_type((bits + 0x1000) & ~0x1FFF, jnp.float32)
+
+
+F16_TOP = 14  # the scaled hidden kernels' largest entry lies in [2^13, 2^14) (fp16's max is ~2^16)
+F16_LO = 2048.0  # 2^11: the low parts' scale, so they stay normal fp16 numbers
+
+
+def f16_split(w):
+    """W -> (hi, lo, 1/s): W*s = hi + lo/2^11 to ~2^-22 of max|W*s|, hi and lo fp16, s a power of two."""
+    _, e = jnp.frexp(jnp.max(jnp.abs(w)))  # max|W| in [2^(e-1), 2^e); e = 0 for an all-zero W
+    k = jnp.clip(F16_TOP - e, -120, 120).astype(jnp.int32)
+    s = lax.bitcast_convert_type((k + 127) << 23, jnp.float32)  # 2^k exactly (exp2 need not be)
+    ws = w * s
+    hi = ws.astype(jnp.float16)
+    lo = ((ws - hi.astype(jnp.float32)) * F16_LO).astype(jnp.float16)
+    return hi, lo, 1.0 / s
+
+
+def _f16_parts(h):
+    hi = h.astype(jnp.float16)
+    return hi, ((h - hi.astype(jnp.float32)) * F16_LO).astype(jnp.float16)
 
 
 def _tanh_exp(x):
@@ -173,12 +202,14 @@ TANHS = {
 }
 
 
-def _pack(params, dt, poly, tol, split=False):
+def _pack(params, dt, poly, tol, split=False, f16=False):
     """Kernel operands: padded, transposed where rows are read one by one.
 
     ``split``: each hidden kernel W goes in as two operands, its TF32 high part
-    and the rest (W - hi), for ``tf32x3split``.
+    and the rest (W - hi), for ``tf32x3split``; ``f16``: as its fp16 high and
+    low parts (``f16_split``), the power of two going into the scalars.
     """
+    inv_scales = []
     fw = fused.fold(params, dt)
     d = params.center.shape[0]
     dp = max(2, _pow2(d))
@@ -188,13 +219,20 @@ def _pack(params, dt, poly, tol, split=False):
 
     def net(layers):
         (w0, b0), *hidden, (wl, bl) = layers
-        hid = [a for w, b in hidden for a in ((_tf32_hi(w), w - _tf32_hi(w), b) if split else (w, b))]
+        hid = []
+        for w, b in hidden:
+            if f16:
+                hi, lo, inv = f16_split(w)
+                hid += [hi, lo, b]
+                inv_scales.append(inv)
+            else:
+                hid += [_tf32_hi(w), w - _tf32_hi(w), b] if split else [w, b]
         return [rows(w0), b0] + hid + [rows(wl.T)], bl
 
     n1, bl1 = net(fw.f1)
     n2, bl2 = net(fw.f2)
     base_scal = BASES[params.base.name][1](params.base_params)
-    scal = [tol * tol, fw.dt_base, fw.contraction] + list(bl1) + list(bl2) + list(base_scal)
+    scal = [tol * tol, fw.dt_base, fw.contraction] + list(bl1) + list(bl2) + list(base_scal) + inv_scales
     scal = jnp.stack([jnp.asarray(s, jnp.float32) for s in scal])
     scal = jnp.zeros((_pow2(scal.shape[0]),), jnp.float32).at[: scal.shape[0]].set(scal)
     m = poly.a.shape[0]
@@ -207,8 +245,8 @@ def _pack(params, dt, poly, tol, split=False):
     return n1, n2, scal, geo, d, dp, mp
 
 
-def _kernel(d, depth1, depth2, mp, method, plan, precision, split, act, base_fn, n_base, *refs):
-    per = 3 if split else 2  # operands per hidden layer
+def _kernel(d, depth1, depth2, mp, method, plan, precision, split, f16, act, base_fn, n_base, streams, *refs):
+    per = 3 if (split or f16) else 2  # operands per hidden layer
     n1 = 3 + per * (depth1 - 1)
     n2 = 3 + per * (depth2 - 1)
     q_ref = refs[0]
@@ -216,10 +254,14 @@ def _kernel(d, depth1, depth2, mp, method, plan, precision, split, act, base_fn,
     r2 = refs[1 + n1 : 1 + n1 + n2]
     scal_ref, a_ref, ab_ref, inv_ref, qo_ref, far_ref = refs[1 + n1 + n2 :]
 
+    n_scal = 3 + 2 * d + n_base  # f16x3: each hidden layer's 1/s follows, f1's then f2's
+    inv_at = iter(range(n_scal, n_scal + (depth1 - 1) + (depth2 - 1)))
+
     def load_net(r, depth):
         w0 = [r[0][j, :] for j in range(d)]
         b0 = r[1][...]
-        hidden = [tuple(r[2 + per * i + k][...] for k in range(per)) for i in range(depth - 1)]
+        hidden = [tuple(r[2 + per * i + k][...] for k in range(per)) + ((scal_ref[next(inv_at)],) if f16 else ())
+                  for i in range(depth - 1)]
         wl = [r[-1][j, :] for j in range(d)]
         return w0, b0, hidden, wl
 
@@ -230,6 +272,11 @@ def _kernel(d, depth1, depth2, mp, method, plan, precision, split, act, base_fn,
     base_scal = [scal_ref[3 + 2 * d + i] for i in range(n_base)]
 
     def matmul(h, ws):
+        if f16:
+            hi_w, lo_w, inv = ws
+            hi, lo = _f16_parts(h)
+            dot = functools.partial(jnp.dot, preferred_element_type=jnp.float32)
+            return (dot(hi, hi_w) + (dot(hi, lo_w) + dot(lo, hi_w)) * jnp.float32(1.0 / F16_LO)) * inv
         if not split:
             return jnp.dot(h, ws[0], precision=precision, preferred_element_type=jnp.float32)
         hi_w, lo_w = ws
@@ -245,8 +292,8 @@ def _kernel(d, depth1, depth2, mp, method, plan, precision, split, act, base_fn,
             h = h + xs[j][:, None] * w0[j][None, :]
         h = act(h)
         for layer in hidden:
-            b = layer[-1]
-            h = act(matmul(h, layer[:-1]) + b[None, :])
+            ws, b = (layer[:2] + layer[3:], layer[2]) if f16 else (layer[:-1], layer[-1])
+            h = act(matmul(h, ws) + b[None, :])
         return [jnp.sum(h * wl[j][None, :], axis=1) + bl[j] for j in range(d)]
 
     def increment(qs):
@@ -282,26 +329,32 @@ def _kernel(d, depth1, depth2, mp, method, plan, precision, split, act, base_fn,
             best = m if best is None else jnp.minimum(best, m)
         return best
 
-    qs = tuple(q_ref[j, :] for j in range(d))
+    # ``streams`` independent slices of the block, stepped side by side in one loop body:
+    # while one waits on its tensor-core products, the other's elementwise work can issue.
+    sub = q_ref.shape[1] // streams
+    slices = [pl.ds(i * sub, sub) for i in range(streams)]
+    qss = tuple(tuple(q_ref[j, sl] for j in range(d)) for sl in slices)
     # `<=` is False for NaN: a diverged start counts as far.
-    far = jnp.where(dist2(qs) <= tol2, -1, 0).astype(jnp.int32)
+    fars = tuple(jnp.where(dist2(qs) <= tol2, -1, 0).astype(jnp.int32) for qs in qss)
 
     def seg(k, carry):
-        qs, far = carry
-        qs = lax.fori_loop(0, plan.every, lambda _, qs: step(qs), qs)
-        return qs, jnp.where(dist2(qs) <= tol2, far, k)
+        qss, fars = carry
+        qss = lax.fori_loop(0, plan.every, lambda _, qss: tuple(step(qs) for qs in qss), qss)
+        return qss, tuple(jnp.where(dist2(qs) <= tol2, far, k) for qs, far in zip(qss, fars))
 
-    qs, far = lax.fori_loop(1, plan.n_ckpt + 1, seg, (qs, far))
-    for j in range(d):
-        qo_ref[j, :] = qs[j]
-    far_ref[...] = far
+    qss, fars = lax.fori_loop(1, plan.n_ckpt + 1, seg, (qss, fars))
+    for sl, qs, far in zip(slices, qss, fars):
+        for j in range(d):
+            qo_ref[j, sl] = qs[j]
+        far_ref[sl] = far
 
 
 def chunk_fn(method: str, plan, block: int | None = None, precision: str | None = None, num_warps: int = 4,
-             interpret: bool | None = None, platform: str | None = None, tanh: str = "libdevice"):
+             interpret: bool | None = None, platform: str | None = None, tanh: str = "libdevice", streams: int = 1):
     """(params, poly, tol, dt, q0 [B, D]) -> (q [B, D], far [B]) by one pallas_call.
 
     ``platform`` overrides the default device's platform (to lower for GPU elsewhere).
+    ``streams``: independent slices of each program's block stepped side by side (1, 2 or 4).
     ``block`` (starts per program) defaults to ``default_block`` (64). ``supports`` says whether the
     program's resident weights fit in shared memory; the sweep falls back to the XLA path otherwise.
     """
@@ -312,11 +365,13 @@ def chunk_fn(method: str, plan, block: int | None = None, precision: str | None 
         prec = _dot_precision(precision or "tf32x3", interp)
         if tanh not in TANHS:
             raise ValueError(f"unknown kernel tanh {tanh!r}; use one of {', '.join(TANHS)}")
-        split = precision == "tf32x3split"
-        n1, n2, scal, geo, d, dp, mp = _pack(params, dt, poly, tol, split)
+        split, f16 = precision == "tf32x3split", precision == "f16x3"
+        n1, n2, scal, geo, d, dp, mp = _pack(params, dt, poly, tol, split, f16)
         b = q0.shape[0]
         width = max(w.shape[-1] for w in jax.tree_util.tree_leaves((params.forward, params.backward)))
-        blk = min(block or default_block(width), max(16, _pow2(b)))
+        if streams not in (1, 2, 4):
+            raise ValueError(f"kernel streams must be 1, 2 or 4, not {streams!r}")
+        blk = min(block or default_block(width), max(16 * streams, _pow2(b)))
         bp = -(-b // blk) * blk
         qt = jnp.zeros((dp, bp), jnp.float32).at[:d, :b].set(q0.T)
         if bp > b:
@@ -330,7 +385,7 @@ def chunk_fn(method: str, plan, block: int | None = None, precision: str | None 
         out_specs = [pl.BlockSpec((dp, blk), lambda i: (0, i)), pl.BlockSpec((blk,), lambda i: (i,))]
         base_fn, flat = BASES[params.base.name]
         kern = functools.partial(_kernel, d, len(mlp.layers(params.forward)) - 1, len(mlp.layers(params.backward)) - 1,
-                                 mp, method, plan, prec, split, TANHS[tanh][1 if interp else 0], base_fn, len(flat(params.base_params)))
+                                 mp, method, plan, prec, split, f16, TANHS[tanh][1 if interp else 0], base_fn, len(flat(params.base_params)), streams)
         kwargs = {}
         if on_gpu and not interp:
             from jax.experimental.pallas import triton as pltriton
