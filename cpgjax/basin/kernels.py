@@ -31,9 +31,12 @@ Precision of the hidden GEMMs (``precision``):
 ``tanh``: ``"libdevice"`` (``jnp.tanh``), ``"rational"`` (``fused.tanh_f32``,
 multiply-adds and one division), ``"exp"`` (1 - 2/(exp(2x) + 1), one exp and
 one IEEE division), ``"mufu"`` (the same formula as inline PTX: ex2.approx and
-rcp.approx on the special-function unit; absolute error a few float32 ulps of 1,
-like the others) or ``"approx"`` (PTX tanh.approx.f32, relative error ~2^-11: a
-speed bound, not float32 accuracy).
+rcp.approx on the special-function unit; absolute error a few float32 ulps of 1;
+the default since session 8: against a float64 rollout it ends as close as the
+fp32 XLA reference does, closer than libdevice, README) or ``"approx"`` (PTX
+tanh.approx.f32, relative error ~2^-11: a speed bound, not float32 accuracy).
+``"f16x3"`` needs a GPU check: its first H200 run lost the activations' low parts
+(a compiler folded f32(f16(h)) back to h), fixed by masking, not yet re-measured.
 
 Everything else (the base step, the checkpoint distances) is float32.
 Off GPU the kernel runs in Pallas interpret mode: a correctness check, not a
@@ -142,14 +145,15 @@ def f16_split(w):
     k = jnp.clip(F16_TOP - e, -120, 120).astype(jnp.int32)
     s = lax.bitcast_convert_type((k + 127) << 23, jnp.float32)  # 2^k exactly (exp2 need not be)
     ws = w * s
-    hi = ws.astype(jnp.float16)
-    lo = ((ws - hi.astype(jnp.float32)) * F16_LO).astype(jnp.float16)
-    return hi, lo, 1.0 / s
+    hi = _tf32_hi(ws)  # 11 significant bits: exact in fp16 (as _f16_parts, no f32(f16(x)) round trip)
+    return hi.astype(jnp.float16), ((ws - hi) * F16_LO).astype(jnp.float16), 1.0 / s
 
 
 def _f16_parts(h):
-    hi = h.astype(jnp.float16)
-    return hi, ((h - hi.astype(jnp.float32)) * F16_LO).astype(jnp.float16)
+    # hi by masking h to 11 significant bits (as _tf32_hi), not as f32(f16(h)): a compiler may
+    # fold that round trip back to h (Triton did, on an H200: lo came out 0).
+    hi = _tf32_hi(h)
+    return hi.astype(jnp.float16), ((h - hi) * F16_LO).astype(jnp.float16)
 
 
 def _tanh_exp(x):
@@ -350,7 +354,7 @@ def _kernel(d, depth1, depth2, mp, method, plan, precision, split, f16, act, bas
 
 
 def chunk_fn(method: str, plan, block: int | None = None, precision: str | None = None, num_warps: int = 4,
-             interpret: bool | None = None, platform: str | None = None, tanh: str = "libdevice", streams: int = 1):
+             interpret: bool | None = None, platform: str | None = None, tanh: str = "mufu", streams: int = 1):
     """(params, poly, tol, dt, q0 [B, D]) -> (q [B, D], far [B]) by one pallas_call.
 
     ``platform`` overrides the default device's platform (to lower for GPU elsewhere).
