@@ -264,8 +264,10 @@ def _kernel(d, depth1, depth2, mp, method, plan, precision, split, f16, act, bas
     def load_net(r, depth):
         w0 = [r[0][j, :] for j in range(d)]
         b0 = r[1][...]
-        hidden = [tuple(r[2 + per * i + k][...] for k in range(per)) + ((scal_ref[next(inv_at)],) if f16 else ())
-                  for i in range(depth - 1)]
+        hidden = []  # per layer: (weight operands..., bias); f16x3: (hi, lo, 1/s, bias)
+        for i in range(depth - 1):
+            ops = [r[2 + per * i + k][...] for k in range(per)]
+            hidden.append(tuple(ops[:2] + [scal_ref[next(inv_at)], ops[2]] if f16 else ops))
         wl = [r[-1][j, :] for j in range(d)]
         return w0, b0, hidden, wl
 
@@ -296,8 +298,8 @@ def _kernel(d, depth1, depth2, mp, method, plan, precision, split, f16, act, bas
             h = h + xs[j][:, None] * w0[j][None, :]
         h = act(h)
         for layer in hidden:
-            ws, b = (layer[:2] + layer[3:], layer[2]) if f16 else (layer[:-1], layer[-1])
-            h = act(matmul(h, ws) + b[None, :])
+            b = layer[-1]
+            h = act(matmul(h, layer[:-1]) + b[None, :])
         return [jnp.sum(h * wl[j][None, :], axis=1) + bl[j] for j in range(d)]
 
     def increment(qs):
