@@ -229,6 +229,21 @@ for width in args.widths:
         key = f"fused_xla_{nd}dev" + ("_jnp_tanh" if opts else "")
         res[key] = row(f"fused sweep ({how}{', jnp.tanh' if opts else ''})", timed(lambda: r(*a, q0)), N, S, fl,
                        f"max|dq| vs reference {err:.1e}, {100 * frac:.2f} % within 1e-3; vs float64 {err64:.1e}")
+    if not GPU:
+        # The native kernel (cpgjax/basin/native): the CPU sweep's default. One device using
+        # every core through its own threads, and one device per core.
+        from cpgjax.basin import native
+
+        if not native.available():
+            say(f"  native kernel unavailable: {native.unavailable_reason()}")
+        for nd in sorted({1, len(devs)}) if native.available() else ():
+            r = engine._runner("native", cpg.vector_field, "euler", plan, devs[:nd], ())
+            err, frac, err64 = agree(r(*a, q0)[0])
+            th = max(1, native.host_cores() // nd)
+            res[f"native_{nd}dev"] = row(f"native kernel ({nd} dev x {th} threads)", timed(lambda: r(*a, q0), reps=5),
+                                         N, S, fl, f"max|dq| vs reference {err:.1e}, {100 * frac:.2f} % within 1e-3; "
+                                         f"vs float64 {err64:.1e}")
+            res[f"native_{nd}dev"].update(max_abs_err=err, within_1e3=frac, max_abs_err_float64=err64)
     if GPU:
         # Kernel variants: (precision, starts per program or None for the default, warps, tanh).
         # First the tanh forms and GEMM splittings at the default shape, then other shapes

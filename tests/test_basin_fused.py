@@ -11,7 +11,9 @@ from cpgjax.basin import reference as ref_mod
 from cpgjax.basin.testing import circle_model
 
 
-def _agree(a, b):
+def _agree(a, b, phase_of=None):
+    """``phase_of``: the starts whose final phases to compare (default all); far from the cycle
+    the nearest point can jump between two arcs at rounding-level moves of the state."""
     # Folding centre/scale and dt into the layers reorders float32 products: rounding-level differences only.
     scale = 1.0 + np.abs(a.final_state).max()
     assert np.abs(a.final_state - b.final_state).max() <= 2e-6 * scale * a.steps_per_start ** 0.5
@@ -19,7 +21,7 @@ def _agree(a, b):
     np.testing.assert_array_equal(a.converged, b.converged)
     np.testing.assert_array_equal(a.time_to_converge, b.time_to_converge)
     dph = np.angle(np.exp(1j * (a.final_phase.astype(float) - b.final_phase)))
-    assert np.abs(dph).max() < 1e-3
+    assert np.abs(dph if phase_of is None else dph[phase_of]).max() < 1e-3
 
 
 @pytest.mark.parametrize("dim,method", [(2, "euler"), (3, "euler"), (2, "rk4")])
@@ -34,14 +36,17 @@ def test_fused_matches_reference(dim, method):
         _agree(a, b)
 
 
-def test_auto_backend_and_custom_field():
+def test_auto_backend_and_custom_field(monkeypatch):
     m = circle_model(width=16)
     s = basin.box_starts(m, 8, key=0)
-    # Small sweeps on the CPU are compile-bound: "auto" runs the reference there, the fused loop above.
-    small = "reference" if jax.devices()[0].platform == "cpu" else ("xla", "pallas")
-    assert basin.sweep(m, s, duration=0.05).backend in small
+    # On the CPU "auto" runs the native kernel at any size (tests/test_basin_native.py); where it
+    # cannot run, small sweeps are compile-bound: the reference there, the fused XLA loop above.
+    fast = "native" if jax.devices()[0].platform == "cpu" else "pallas"
+    assert basin.sweep(m, s, duration=0.05).backend == fast
+    monkeypatch.setattr(fused, "pick", lambda backend, method: "xla")  # as where neither kernel runs
+    assert basin.sweep(m, s, duration=0.05).backend == "reference"
     big = basin.box_starts(m, engine.COMPILE_BOUND + 1, key=0)
-    assert basin.sweep(m, big, duration=0.05).backend in ("xla", "pallas")
+    assert basin.sweep(m, big, duration=0.05).backend == "xla"
     from cpgjax.basin.testing import hopf_in_s
 
     assert basin.sweep(m, s, duration=0.05, field=hopf_in_s).backend == "reference"

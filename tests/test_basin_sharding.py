@@ -17,7 +17,7 @@ SCRIPT = textwrap.dedent("""
     m = circle_model(width=16, seed=5)
     starts = basin.box_starts(m, 203, key=3)   # not a multiple of 4: the last shard is padded
     out = {}
-    for backend in ("reference", "fused"):
+    for backend in ("reference", "xla", "native"):
         one = basin.sweep(m, starts, duration=0.5, backend=backend, devices=jax.devices()[:1])
         four = basin.sweep(m, starts, duration=0.5, backend=backend, chunk=64)
         assert four.devices == 4 and one.devices == 1
@@ -38,6 +38,6 @@ def test_sharded_sweep_matches_single_device():
     p = subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr[-3000:]
     out = json.loads(p.stdout.split("RESULT", 1)[1])
-    for backend in ("reference", "fused"):
+    for backend in ("reference", "xla", "native"):
         assert all(v for k, v in out[backend].items() if k != "max_state_diff"), out
     assert out["hopf_converged"] == 21 * 21 - 1

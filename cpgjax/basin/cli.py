@@ -39,7 +39,7 @@ def register(subparsers):
     p.add_argument("--dt", type=float, default=None, help="integration step in s (default period/200)")
     p.add_argument("--tol", type=float, default=0.01, help="convergence distance, fraction of cycle size (0.01)")
     p.add_argument("--method", choices=("euler", "rk4"), default="euler")
-    p.add_argument("--backend", choices=("auto", "reference", "xla", "pallas"), default="auto")
+    p.add_argument("--backend", choices=("auto", "reference", "native", "xla", "pallas"), default="auto")
     p.add_argument("--chunk", type=int, default=None, help="starts in flight at once (bounds memory)")
     p.add_argument("--seed", type=int, default=0, help="quasi-random scrambling seed (N-D)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")

@@ -87,7 +87,12 @@ def _runner(backend: str, field, method: str, plan: Plan, devices: tuple, option
     if backend == "reference":
         local = jax.vmap(_one_start(field, method, plan), in_axes=(None, None, None, None, 0))
     else:
-        local = fused.chunk_fn(backend, method, plan, **dict(options))
+        opts = dict(options)
+        if backend == "native":  # each CPU device's call gets its share of the host's cores
+            from cpgjax.basin import native
+
+            opts["threads"] = max(1, native.host_cores() // len(devices))
+        local = fused.chunk_fn(backend, method, plan, **opts)
     # The fused CPU loop is elementwise-heavy: let XLA use the host's full vector width.
     copts = fused.compiler_options(devices[0].platform) if backend == "xla" else None
     if len(devices) == 1:
@@ -106,8 +111,8 @@ def resolve_backend(backend: str, field, method: str) -> str:
     """'auto' -> the fused rollout when it applies (the MLP CPG field), else the reference."""
     from cpgjax.basin import fused
 
-    if backend not in ("auto", "reference", "fused", "pallas", "xla"):
-        raise InputError(f"unknown sweep backend {backend!r}; use auto, reference, fused, xla or pallas")
+    if backend not in ("auto", "reference", "fused", "native", "pallas", "xla"):
+        raise InputError(f"unknown sweep backend {backend!r}; use auto, reference, fused, native, xla or pallas")
     if backend == "reference":
         return backend
     if not _is_cpg_field(field):
@@ -166,6 +171,23 @@ def _setup(model, n, *, duration=None, dt=None, tol=0.01, method="euler", chunk=
     plan = make_plan(period, duration, dt, hold)
     tol_abs = float(tol) * cyc.size(model.cycle)
     opts = dict(options or {})
+    if be == "native":
+        from cpgjax.basin import native
+
+        if not native.available():
+            if backend == "native":
+                raise InputError(f"the native sweep kernel is not available: {native.unavailable_reason()}; "
+                                 "use backend='xla'")
+            be = "xla"
+        elif not native.supports(prm):
+            if backend == "native":
+                raise InputError("the native sweep kernel runs Hopf or Van der Pol bases with D <= 8 and one hidden "
+                                 "width (a multiple of 8, at most 256); use backend='xla'")
+            be = "xla"
+        elif opts:  # options name the xla backend's knobs (tile, unroll, tanh)
+            if backend == "native":
+                raise InputError(f"the native sweep kernel takes no options, got {sorted(opts)}")
+            be = "xla"
     if be == "pallas" and backend in ("auto", "fused"):
         from cpgjax.basin import kernels
 
@@ -211,9 +233,11 @@ def sweep(model, starts, *, duration: float | None = None, dt: float | None = No
     ``field(params, q) -> dq/dt`` replaces the CPG's vector field (``params``
     defaults to ``model.params``); ``devices`` defaults to every local device;
     ``chunk`` is the number of starts in flight at once (all devices together);
-    ``backend`` "auto" runs the fused rollout (pallas on a GPU, xla elsewhere), except
-    CPU sweeps of at most COMPILE_BOUND starts without ``options``, which run the reference;
-    ``options`` go to the fused backend (xla: ``tile``; pallas: ``block``, ``tanh``,
+    ``backend`` "auto" runs the fused rollout: pallas on a GPU, the native kernel on the
+    CPU (``basin/native``; where it cannot run, xla, and the reference for CPU sweeps of at
+    most COMPILE_BOUND starts without ``options``);
+    ``options`` go to the fused backend (xla: ``tile``, ``unroll``, ``tanh``; native: none;
+    pallas: ``block``, ``tanh``,
     ``precision`` = "tf32x3" | "f16x3" | "tf32x3split" | "highest" | "tf32", ``num_warps``, ``streams``).
     """
     t0 = time.perf_counter()

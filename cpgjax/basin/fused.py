@@ -223,16 +223,23 @@ def pallas_available() -> bool:
 
 
 def pick(backend: str, method: str) -> str:
-    """'auto'/'fused' -> 'pallas' on GPU, 'xla' elsewhere; explicit names pass through."""
-    if backend in ("xla", "pallas"):
+    """'auto'/'fused' -> 'pallas' on GPU, 'native' on CPU (the engine falls back to 'xla'
+    where that kernel cannot run); explicit names pass through."""
+    if backend in ("xla", "pallas", "native"):
         return backend
     platform = jax.devices()[0].platform
-    return "pallas" if platform == "gpu" and pallas_available() else "xla"
+    if platform == "gpu":
+        return "pallas" if pallas_available() else "xla"
+    return "native" if platform == "cpu" else "xla"
 
 
 def chunk_fn(backend: str, method: str, plan, **options):
     if backend == "xla":
         return xla_chunk(method, plan, **options)
+    if backend == "native":
+        from cpgjax.basin import native
+
+        return native.chunk_fn(method, plan, **options)
     if backend == "pallas":
         from cpgjax.basin import kernels
 
