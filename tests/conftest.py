@@ -9,6 +9,16 @@ import pytest
 IFLOW = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data", "iflow")
 
 
+def pytest_configure(config):
+    """One persistent XLA compilation cache for the run's workers: the suite compiles the same
+    fit, babbling and sweep programs in many tests (and, under xdist, in each worker)."""
+    import jax
+
+    cache = os.path.join(str(config.rootpath), ".pytest_cache", "jax-compilation")
+    jax.config.update("jax_compilation_cache_dir", os.environ.get("CPGJAX_TEST_JAX_CACHE", cache))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
 @pytest.fixture(scope="session")
 def fitted_model_2d():
     """A CPG fitted (default config) to a noisy 5-loop rounded-heart demo."""
