@@ -205,10 +205,11 @@ def test_fused_rollout_within_float32_rounding_of_reference():
 def test_kernel_falls_back_where_its_weights_overflow_shared_memory(monkeypatch):
     """Width 128 at tf32x3 keeps 256 KiB of weights resident (an H100 has 227): 'auto' takes the XLA path."""
     wide, narrow = circle_model(width=128), circle_model(width=64)
-    assert not kernels.supports(ref_mod.as_f32(wide.params))
+    assert not kernels.supports(ref_mod.as_f32(wide.params), {"precision": "tf32x3"})
     assert kernels.supports(ref_mod.as_f32(wide.params), {"precision": "tf32"})
-    assert kernels.supports(ref_mod.as_f32(narrow.params))
+    assert kernels.supports(ref_mod.as_f32(narrow.params), {"precision": "tf32x3"})
     assert kernels.supports(ref_mod.as_f32(wide.params), {"precision": "f16x3"})  # fp16 halves: 128 KiB
+    assert kernels.supports(ref_mod.as_f32(wide.params))  # ... the default
     monkeypatch.setattr(fused, "pick", lambda backend, method: "pallas")  # as on a GPU
     assert engine._setup(wide, 64, options={"precision": "tf32x3"}).backend == "xla"
     assert engine._setup(narrow, 64, options={"precision": "tf32x3"}).backend == "pallas"

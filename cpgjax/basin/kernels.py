@@ -10,18 +10,18 @@ D-wide first and last layers are broadcast multiply-adds and row reductions
 
 Precision of the hidden GEMMs (``precision``):
 
-- ``"tf32x3"`` (GPU default): three TF32 tensor-core products per GEMM
-  (hi*hi + hi*lo + lo*hi), about float32 accuracy at tensor-core speed;
-- ``"highest"``: IEEE float32 FMAs (CUDA cores on GPU); interpret mode always
-  uses this, since the CPU has no TF32.
-
-- ``"f16x3"``: three fp16 tensor-core products with float32 accumulation, the
+- ``"f16x3"`` (the default since session 9, ``DEFAULT_PRECISION``): three fp16 tensor-core products with float32 accumulation, the
   same split as tf32x3 (fp16 and TF32 both keep 11 significant bits) at twice
   its tensor-core rate: each hidden kernel is scaled by a power of two into
   fp16's range and split once per sweep into a high part and a low part
   (scaled by 2^11, so it stays normal), the activations (tanh outputs, |h| <= 1)
   likewise in the kernel; hi*hi + 2^-11 (hi*lo + lo*hi), then the power of two
-  back. Half the shared memory of tf32x3 (so width 128 fits);
+  back. Half the shared memory of tf32x3 (so width 128 fits). In interpret mode the
+  same fp16 products run on the CPU;
+- ``"tf32x3"``: three TF32 tensor-core products per GEMM
+  (hi*hi + hi*lo + lo*hi), about float32 accuracy at tensor-core speed;
+- ``"highest"``: IEEE float32 FMAs (CUDA cores on GPU); interpret mode runs
+  the TF32 forms at this precision, since the CPU has no TF32;
 - ``"tf32x3split"``: the same three TF32 products, written out: the weights
   are split into TF32 high and low parts once per sweep (not per step) and the
   activations by a round-and-mask in the kernel;
@@ -35,12 +35,13 @@ rcp.approx on the special-function unit; absolute error a few float32 ulps of 1;
 the default since session 8: against a float64 rollout it ends as close as the
 fp32 XLA reference does, closer than libdevice, README) or ``"approx"`` (PTX
 tanh.approx.f32, relative error ~2^-11: a speed bound, not float32 accuracy).
-``"f16x3"`` needs a GPU check: its first H200 run lost the activations' low parts
-(a compiler folded f32(f16(h)) back to h), fixed by masking, not yet re-measured.
+``"f16x3"``'s first H200 run (session 8) lost the activations' low parts (a compiler
+folded f32(f16(h)) back to h); since both splits round by masking bits, one H100
+(session 9) measured it float32-accurate: 1.9e-4 from a float64 rollout at width 64.
 
 Everything else (the base step, the checkpoint distances) is float32.
 Off GPU the kernel runs in Pallas interpret mode: a correctness check, not a
-fast path (the CPU path is ``fused.xla_chunk``).
+fast path (the CPU path is the native kernel, ``basin/native``).
 """
 from __future__ import annotations
 
@@ -107,7 +108,7 @@ def supports(params, options: dict | None = None) -> bool:
         if len(widths) != 1 or min(widths) < 16:
             return False
     opts = options or {}
-    return smem_bytes(params, opts.get("precision") or "tf32x3", opts.get("block")) <= SMEM_BYTES
+    return smem_bytes(params, opts.get("precision") or DEFAULT_PRECISION, opts.get("block")) <= SMEM_BYTES
 
 
 def _pow2(n: int) -> int:
@@ -115,6 +116,10 @@ def _pow2(n: int) -> int:
 
 
 PRECISIONS = ("tf32x3", "f16x3", "tf32x3split", "highest", "tf32")
+# Default since session 9: on one H100 at width 64 f16x3 + mufu ran 3.89 G steps/s, 1.9e-4 from a
+# float64 rollout (the fp32 XLA reference: 2.5e-4); tf32x3 + mufu 2.79 G/s, 1.2e-4
+# (benchmarks/results/basin_h100_2026-12-14.*). Its resident weights also fit at width 128.
+DEFAULT_PRECISION = "f16x3"
 
 
 def _dot_precision(name: str, interpret: bool):
@@ -368,10 +373,11 @@ def chunk_fn(method: str, plan, block: int | None = None, precision: str | None 
     def run(params, poly, tol, dt, q0):
         on_gpu = (platform or jax.devices()[0].platform) == "gpu"
         interp = (not on_gpu) if interpret is None else interpret
-        prec = _dot_precision(precision or "tf32x3", interp)
+        name = precision or DEFAULT_PRECISION
+        prec = _dot_precision(name, interp)
         if tanh not in TANHS:
             raise ValueError(f"unknown kernel tanh {tanh!r}; use one of {', '.join(TANHS)}")
-        split, f16 = precision == "tf32x3split", precision == "f16x3"
+        split, f16 = name == "tf32x3split", name == "f16x3"
         n1, n2, scal, geo, d, dp, mp = _pack(params, dt, poly, tol, split, f16)
         b = q0.shape[0]
         width = max(w.shape[-1] for w in jax.tree_util.tree_leaves((params.forward, params.backward)))

@@ -109,8 +109,11 @@ def _registered_once() -> tuple[bool, str]:
     path, why = _build()
     if path is None:
         return False, why
-    lib = ctypes.CDLL(path)
-    jax.ffi.register_ffi_target(TARGET, jax.ffi.pycapsule(lib.CpgjaxRollout), platform="cpu")
+    try:
+        lib = ctypes.CDLL(path)
+        jax.ffi.register_ffi_target(TARGET, jax.ffi.pycapsule(lib.CpgjaxRollout), platform="cpu")
+    except (OSError, AttributeError, RuntimeError) as e:  # e.g. a cached build this host cannot load
+        return False, f"cannot load the native kernel {path}: {str(e).splitlines()[0]} (delete it to rebuild)"
     return True, ""
 
 
