@@ -116,7 +116,8 @@ def _pow2(n: int) -> int:
 
 
 PRECISIONS = ("tf32x3", "f16x3", "tf32x3split", "highest", "tf32")
-# Default since session 9: on one H100 at width 64 f16x3 + mufu ran 3.89 G steps/s, 1.9e-4 from a
+# Default since session 9: on one H100 at width 64 f16x3 + mufu ran 4.04 G steps/s (2^21 starts; 3.89 at
+# 2^20), 6.9e-5 from a float64 rollout (the fp32 reference: 8.0e-5); tf32x3 + mufu 2.87 G/s. At 2^20: 1.9e-4 from a
 # float64 rollout (the fp32 XLA reference: 2.5e-4); tf32x3 + mufu 2.79 G/s, 1.2e-4
 # (benchmarks/results/basin_h100_2026-12-14.*). Its resident weights also fit at width 128.
 DEFAULT_PRECISION = "f16x3"
