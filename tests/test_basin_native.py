@@ -87,6 +87,7 @@ def test_auto_takes_native_on_cpu_and_falls_back_where_it_cannot_run(monkeypatch
         engine._setup(m, 8, backend="native", options={"tile": 64})
     monkeypatch.setattr(native, "_registered", lambda: (False, "no C++ compiler found"))
     assert engine._setup(m, 4096).backend == "xla"
+    assert engine._setup(m, engine.COMPILE_BOUND).backend == "reference"  # compile-bound: as without the kernel
     with pytest.raises(InputError, match="not available: no C\\+\\+ compiler found"):
         engine._setup(m, 8, backend="native")
 

@@ -162,8 +162,6 @@ def _setup(model, n, *, duration=None, dt=None, tol=0.01, method="euler", chunk=
     if not (np.isfinite(hold) and hold > 0):
         raise InputError(f"hold must be > 0 periods, got {hold}")
     be = resolve_backend(backend, field, method)
-    if backend == "auto" and be == "xla" and n <= COMPILE_BOUND and not options:
-        be = "reference"  # as fast to run at this size, and its loop compiles ~1 s sooner
     fld = cpg.vector_field if field is None else field
     prm = as_f32(model.params if params is None else params)
     devs = tuple(jax.local_devices() if devices is None else devices)
@@ -188,6 +186,8 @@ def _setup(model, n, *, duration=None, dt=None, tol=0.01, method="euler", chunk=
             if backend == "native":
                 raise InputError(f"the native sweep kernel takes no options, got {sorted(opts)}")
             be = "xla"
+    if backend == "auto" and be == "xla" and n <= COMPILE_BOUND and not options:
+        be = "reference"  # as fast to run at this size, and its loop compiles ~1 s sooner
     if be == "pallas" and backend in ("auto", "fused"):
         from cpgjax.basin import kernels
 

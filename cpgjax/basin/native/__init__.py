@@ -135,13 +135,13 @@ def supports(params) -> bool:
     """A known base, tanh MLPs with one hidden width (a multiple of 8, at most 256), D <= 8."""
     if params.base.name not in BASES or not (2 <= params.center.shape[-1] <= MAX_D):
         return False
+    widths, depth = set(), 0
     for m in (params.forward, params.backward):
         ls = mlp.layers(m)
-        widths = {int(w.shape[1]) for w, _ in ls[:-1]}
-        if len(widths) != 1 or min(widths) % JB or not (JB <= min(widths) <= MAX_W) or len(ls) - 2 > MAX_L:
-            return False
-    ws = [{int(w.shape[1]) for w, _ in mlp.layers(m)[:-1]} for m in (params.forward, params.backward)]
-    return ws[0] == ws[1]
+        widths |= {int(w.shape[1]) for w, _ in ls[:-1]}
+        depth = max(depth, len(ls) - 2)
+    (w, *rest) = sorted(widths)
+    return not rest and w % JB == 0 and JB <= w <= MAX_W and depth <= MAX_L
 
 
 def pack(params, poly, tol, dt):
