@@ -21,8 +21,18 @@ COMMAND_MODULES = (
 )
 
 
+def _version() -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version("cpgjax")
+    except metadata.PackageNotFoundError:
+        return "unknown (not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cpgjax", description="Differentiable central pattern generators: learn, check and play rhythms.")
+    parser.add_argument("--version", action="version", version=f"cpgjax {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name in COMMAND_MODULES:
@@ -37,6 +47,11 @@ def main(argv=None) -> int:
         return int(args.func(args) or 0)
     except InputError as e:
         print(f"cpgjax: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        # A user's file or device the OS refused (full disk, permissions, a vanished folder): one line, not a traceback.
+        where = f" ({e.filename!r})" if getattr(e, "filename", None) else ""
+        print(f"cpgjax: error: {e.strerror or type(e).__name__}{where}; check the path, its permissions and free space", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("cpgjax: interrupted", file=sys.stderr)

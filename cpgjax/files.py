@@ -1,0 +1,119 @@
+"""The user's files: check an output before the work, write it atomically.
+
+Every file cpgjax writes goes through :func:`atomic_path` (or its text/bytes
+forms): the data lands in a temporary file beside the *target* and is renamed
+over it only once complete, so a failure or a kill never leaves a half-written
+file and never destroys the old one. A symlinked output is written through to
+the file it points at (the link stays a link); an existing file keeps its
+permission bits, a new one gets the process umask (as ``open`` would).
+
+:func:`check_output` runs before any long work starts, so a bad ``--out``
+costs nothing: empty, a folder, a missing or unwritable folder, an unwritable
+file, or one of the command's own inputs is refused in one line.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from typing import Iterable, Iterator
+
+from cpgjax.errors import InputError
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def resolve(path: str) -> str:
+    """The file a write to ``path`` would change (symlinks followed, absolute)."""
+    return os.path.realpath(os.path.abspath(os.path.expanduser(path)))
+
+
+def check_output(path: str | None, what: str, inputs: Iterable[str | None] = (), suffixes: tuple[str, ...] = ()) -> str:
+    """Refuse, in one line, an output path that cannot or must not be written.
+
+    ``inputs`` are the files the command reads: writing over one of them would
+    lose the user's data. ``suffixes`` (e.g. ``(".npz",)``), when given, are the
+    endings the output must have. Returns the resolved target.
+    """
+    if path is None or not str(path).strip():
+        raise InputError(f"the {what} path is empty; give a file name")
+    path = str(path)
+    target = resolve(path)
+    if suffixes and not path.lower().endswith(tuple(s.lower() for s in suffixes)):
+        raise InputError(f"cannot write {what} {path!r}: the name must end in {' or '.join(suffixes)}")
+    if os.path.isdir(target):
+        raise InputError(f"cannot write {what} {path!r}: it is a folder; give a file name")
+    folder = os.path.dirname(target)
+    if not os.path.isdir(folder):
+        raise InputError(f"cannot write {what} {path!r}: folder {os.path.dirname(os.path.abspath(path))!r} does not exist")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise InputError(f"cannot write {what} {path!r}: folder {folder!r} is not writable")
+    if os.path.exists(target) and not os.path.isfile(target):
+        raise InputError(f"cannot write {what} {path!r}: it exists and is not a regular file")
+    if os.path.exists(target) and not os.access(target, os.W_OK):
+        raise InputError(f"cannot write {what} {path!r}: the file is not writable")
+    for src in inputs:
+        if src and os.path.exists(src) and resolve(src) == target:
+            raise InputError(f"--out {path!r} is the input {src!r}: writing it would destroy the input; give another file name")
+    return target
+
+
+@contextlib.contextmanager
+def atomic_path(path: str) -> Iterator[str]:
+    """Yield a temporary path (same folder and ending as the target); on success rename it over the target.
+
+    The caller writes the whole file to the yielded path (by name, so OpenCV,
+    matplotlib and NumPy can all use it). On any exception the temporary file
+    is removed and the target is left as it was.
+    """
+    target = resolve(path)
+    folder = os.path.dirname(target)
+    if not os.path.isdir(folder):
+        raise InputError(f"cannot write {path!r}: folder {os.path.dirname(os.path.abspath(path))!r} does not exist")
+    try:
+        mode = os.stat(target).st_mode & 0o7777
+    except FileNotFoundError:
+        mode = 0o666 & ~_umask()
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".cpgjax-", suffix=os.path.splitext(target)[1] or ".tmp")
+    os.close(fd)
+    try:
+        yield tmp
+        os.chmod(tmp, mode)
+        os.replace(tmp, target)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+@contextlib.contextmanager
+def atomic_open(path: str, mode: str = "wb", encoding: str | None = None):
+    """``open`` for writing, atomically (see :func:`atomic_path`); flushed and fsynced before the rename."""
+    if mode not in ("w", "wb"):
+        raise ValueError(f"atomic_open writes whole files: mode 'w' or 'wb', not {mode!r}")
+    with atomic_path(path) as tmp:
+        with open(tmp, mode, encoding=encoding if "b" not in mode else None) as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+
+
+def write_text(path: str, text: str) -> None:
+    with atomic_open(path, "w", encoding="utf-8") as f:
+        f.write(text)
+
+
+def write_bytes(path: str, data: bytes) -> None:
+    with atomic_open(path, "wb") as f:
+        f.write(data)
+
+
+def save_npy(path: str, array) -> None:
+    import numpy as np
+
+    with atomic_open(path, "wb") as f:
+        np.save(f, array, allow_pickle=False)
