@@ -1,62 +1,31 @@
 """Core commands: fit, simulate, check, demo (thin over the library)."""
 from __future__ import annotations
 
-import json
 import os
 import sys
-import tempfile
 
 import numpy as np
 
+from cpgjax import files
+from cpgjax.cli_args import MAX_CHECK_GRID, MAX_STEPS, PLOT_SUFFIXES, add_base_option, dump_json, open_model, positive, seed_arg
 from cpgjax.errors import InputError
-
-
-def _positive(name):
-    def parse(s):
-        try:
-            v = float(s)
-        except ValueError:
-            raise InputError(f"{name} must be a number, got {s!r}") from None
-        if not (np.isfinite(v) and v > 0):
-            raise InputError(f"{name} must be a positive number, got {s!r}")
-        return v
-    return parse
-
-
-def _check_out(path: str, what: str):
-    d = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(d):
-        raise InputError(f"cannot write {what} {path!r}: folder {d!r} does not exist")
-    if os.path.isdir(path):
-        raise InputError(f"cannot write {what} {path!r}: it is a folder; give a file name")
-
-
-def save_npy(path: str, array: np.ndarray):
-    """Atomic .npy write: a temporary file in the same folder, then rename."""
-    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(path)), prefix=".cpgjax-", suffix=".npy")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.save(f, array)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def cmd_fit(args) -> int:
     from cpgjax import demonstration, fit, model as model_io
 
-    _check_out(args.out, "model")
-    rate = _positive("--rate")(args.rate)
-    data = demonstration.load(args.demo)
-    cfg = fit.default_config(base=args.base, width=args.width, steps=args.steps)
-    if cfg.width < 4 or cfg.steps < 1:
-        raise InputError("--width must be >= 4 and --steps >= 1")
     from cpgjax import oscillators
 
+    files.check_output(args.out, "model", inputs=(args.demo, args.base), suffixes=(".npz",))
+    rate = positive("--rate")(args.rate)
+    data = demonstration.load(args.demo)
+    if not 4 <= args.width <= 1024 or not 1 <= args.steps <= 10**6:
+        raise InputError("--width must be 4 .. 1024 and --steps 1 .. 1000000")
+    cfg = fit.default_config(base=args.base, width=args.width, steps=args.steps)
     oscillators.get(args.base)  # a bad --base fails before any work
     res = fit.fit(data, rate, config=cfg, seed=args.seed, name=os.path.basename(args.demo))
+    if args.base not in oscillators.BUILTIN:
+        oscillators.trust(args.base)  # the user ran this exact source: opening its models may run it again
     model_io.save(args.out, res.model)
     cf = res.cycle_fit
     print(f"fitted {res.model.dim}-D CPG ({args.base} base) to {args.demo}: period {res.model.period:.4f} s from "
@@ -99,7 +68,14 @@ def simulate(model, x0: np.ndarray, duration: float, dt: float, method: str = "r
     from cpgjax import cpg
     from cpgjax.basin.reference import as_f32
 
-    n = int(round(duration / dt))
+    if not dt >= model.period * 1e-6:
+        raise InputError(f"--dt {dt:g} s is under a millionth of the period ({model.period:.4g} s): the float32 CPG would not move; "
+                         f"use e.g. period/200 = {model.period / 200:.4g}")
+    steps = duration / dt
+    if not steps <= MAX_STEPS:
+        raise InputError(f"--duration {duration:g} / --dt {dt:g} is {steps:.3g} steps per start, over {MAX_STEPS:.0e}; "
+                         "simulate less or take a larger --dt")
+    n = int(round(steps))
     if n < 1:
         raise InputError(f"--duration {duration} is shorter than one step of --dt {dt}")
     if x0.shape[0] * (n + 1) * x0.shape[1] * 4 > 4 << 30:
@@ -113,33 +89,32 @@ def simulate(model, x0: np.ndarray, duration: float, dt: float, method: str = "r
 
 
 def cmd_simulate(args) -> int:
-    from cpgjax import model as model_io
-
-    _check_out(args.out, "trajectory")
-    duration = _positive("--duration")(args.duration)
-    dt = _positive("--dt")(args.dt)
-    m = model_io.load(args.model)
+    files.check_output(args.out, "trajectory", inputs=(args.model, args.x0, args.base_file), suffixes=(".npy",))
+    duration = positive("--duration")(args.duration)
+    dt = positive("--dt")(args.dt)
+    m = open_model(args)
     x0 = load_x0(args.x0, m.dim)
     traj = simulate(m, x0, duration, dt, args.method)
-    save_npy(args.out, traj)
+    files.save_npy(args.out, traj)
     print(f"simulated {traj.shape[0]} start(s) for {traj.shape[1] - 1} steps of {dt:g} s ({args.method}); saved {args.out} {traj.shape}")
     return 0
 
 
 def cmd_check(args) -> int:
-    from cpgjax import model as model_io
     from cpgjax import report
 
-    if args.plot:
-        _check_out(args.plot, "plot")
-    m = model_io.load(args.model)
+    if args.plot is not None:
+        files.check_output(args.plot, "plot", inputs=(args.model, args.base_file), suffixes=PLOT_SUFFIXES)
+    if not 4 <= args.grid <= MAX_CHECK_GRID:
+        raise InputError(f"--grid must be 4 .. {MAX_CHECK_GRID} for the report; sweep larger grids with `cpgjax basin --grid N`")
+    m = open_model(args)
     rep = report.check(m, grid=args.grid, seed=args.seed)
     if args.plot:
         from cpgjax import plots
 
         plots.save_model_figure(m, args.plot)
     if args.json:
-        print(json.dumps(rep, indent=2))
+        print(dump_json(rep))
     else:
         print(report.format_text(rep))
         if args.plot:
@@ -147,12 +122,22 @@ def cmd_check(args) -> int:
     return 0
 
 
+def cmd_trust_base(args) -> int:
+    from cpgjax import oscillators
+
+    if not args.file.endswith(".py") or not os.path.isfile(args.file):
+        raise InputError(f"{args.file!r} is not an existing .py file; give the oscillator's source file")
+    digest = oscillators.trust(args.file)
+    print(f"trusted {args.file} (sha256 {digest[:12]}…): models fitted on it now open without --base")
+    return 0
+
+
 def cmd_demo(args) -> int:
     from cpgjax.imitation import pipeline
+    from cpgjax.imitation.cli import check_out_dir
 
     out = args.out
-    if os.path.exists(out) and not os.path.isdir(out):
-        raise InputError(f"--out {out!r} is a file: give a folder for the demo's outputs")
+    check_out_dir(out, ())
     os.makedirs(out, exist_ok=True)
     summary = pipeline.demo(out, config=pipeline.default_config(limbs=args.limbs))
     print(pipeline.format_summary(summary))
@@ -165,7 +150,7 @@ def register(sub) -> None:
     p.add_argument("--out", required=True, help="model file to write (.npz)")
     p.add_argument("--rate", default="100", help="sampling rate of the demo in Hz (default 100)")
     p.add_argument("--base", default="hopf", help="base oscillator: hopf, vanderpol, a module or a .py file (default hopf)")
-    p.add_argument("--seed", type=int, default=0, help="random seed of the map initialisation and training batches")
+    p.add_argument("--seed", type=seed_arg, default=0, help="random seed of the map initialisation and training batches (0 .. 2^32-1)")
     p.add_argument("--width", type=int, default=64, help="hidden units per layer of f1 and f2 (default 64)")
     p.add_argument("--steps", type=int, default=3000, help="training steps (default 3000)")
     p.set_defaults(func=cmd_fit)
@@ -177,6 +162,7 @@ def register(sub) -> None:
     p.add_argument("--dt", required=True, help="integration step in seconds (period/200 is plenty)")
     p.add_argument("--method", choices=("rk4", "euler"), default="rk4", help="rk4 (default) or euler (seed eq. 8)")
     p.add_argument("--out", required=True, help="output .npy, [B, N+1, D] with TRAJ[:, 0] = X0")
+    add_base_option(p)
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("check", help="limit-cycle report: orbital error, period, basin, recovery, Floquet")
@@ -184,8 +170,16 @@ def register(sub) -> None:
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.add_argument("--plot", help="also draw the field, cycles, margins and tracks to this PNG")
     p.add_argument("--grid", type=int, default=48, help="basin grid per side for 2-D models (default 48)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed_arg, default=0, help="seed of the report's random starts (0 .. 2^32-1)")
+    add_base_option(p)
     p.set_defaults(func=cmd_check)
+
+    p = sub.add_parser("trust-base", help="trust a base oscillator file: models fitted on it open without --base",
+                       description="Register a user's oscillator file (a copy keyed by its SHA-256 in "
+                                   "$CPGJAX_CONFIG_DIR or ~/.config/cpgjax/oscillators). A model names its base by that hash; "
+                                   "opening one runs no code that was not trusted this way or passed with --base.")
+    p.add_argument("file", help="the oscillator .py file (defines OSCILLATOR = Oscillator(...))")
+    p.set_defaults(func=cmd_trust_base)
 
     p = sub.add_parser("demo", help="run the main demo (seed Fig. 1/8): a scripted mentor draws a heart with the puppet's palm, the imitator babbles, learns a CPG and reproduces it")
     p.add_argument("--out", default="cpgjax-demo", help="output folder (default ./cpgjax-demo)")

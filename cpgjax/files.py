@@ -50,8 +50,12 @@ def check_output(path: str | None, what: str, inputs: Iterable[str | None] = (),
     folder = os.path.dirname(target)
     if not os.path.isdir(folder):
         raise InputError(f"cannot write {what} {path!r}: folder {os.path.dirname(os.path.abspath(path))!r} does not exist")
-    if not os.access(folder, os.W_OK | os.X_OK):
-        raise InputError(f"cannot write {what} {path!r}: folder {folder!r} is not writable")
+    try:  # the real test (root passes os.access everywhere, /proc takes no new files): make and drop a file there
+        fd, probe = tempfile.mkstemp(dir=folder, prefix=".cpgjax-probe-")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        raise InputError(f"cannot write {what} {path!r}: folder {folder!r} takes no new files ({e.strerror})") from None
     if os.path.exists(target) and not os.path.isfile(target):
         raise InputError(f"cannot write {what} {path!r}: it exists and is not a regular file")
     if os.path.exists(target) and not os.access(target, os.W_OK):

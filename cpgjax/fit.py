@@ -495,7 +495,7 @@ def fit_cycle(cycle_fit: demonstration.CycleFit, rate: float, *, config: FitConf
         if not np.isfinite(loss):
             raise InputError(f"{name}: training diverged (loss {loss}); try another --seed or a smaller learning rate")
         meta = {
-            "base": cfg.base, "rate": float(rate),
+            "base": oscillators.describe(cfg.base), "rate": float(rate),
             "info": {"config": cfg._asdict(), "seed": int(seed), "loss": loss, "loops": cycle_fit.loops,
                      "transient_s": cycle_fit.transient_s, "noise": cycle_fit.noise, "harmonics": cycle_fit.harmonics},
         }

@@ -16,14 +16,17 @@ File format (``.npz``, format version 1): a NumPy zip archive holding
   half-widths (normalised units) along the cycle.
 
 Writes are atomic (temporary file, then rename), so a failed save never
-leaves a half-written model. Loading restores the float32 weights exactly,
+leaves a half-written model. A model is data: ``base`` is a built-in's name
+or a user's oscillator stored by content (name, source, SHA-256), and
+loading runs that source only where the user trusts it
+(:func:`cpgjax.oscillators.from_spec`). Loading checks every array's shape
+and finiteness, so a malformed file is one line, not a traceback. Loading restores the float32 weights exactly,
 so a loaded model reproduces rollouts bit for bit.
 """
 from __future__ import annotations
 
 import json
 import os
-import tempfile
 import zipfile
 from typing import NamedTuple
 
@@ -53,6 +56,11 @@ class Model(NamedTuple):
     def period(self) -> float:
         return float(self.cycle.period)
 
+    @property
+    def base_name(self) -> str:
+        """The base oscillator's name (a user's oscillator is stored by content: see :mod:`cpgjax.oscillators`)."""
+        return self.params.base.name
+
 
 def _flat(prefix, tree, out):
     for k, v in tree.items():
@@ -76,11 +84,14 @@ def _unflat(arrays, prefix):
 
 
 def save(path: str, model: Model) -> None:
+    """Write the model atomically (see :mod:`cpgjax.files`)."""
+    from cpgjax import files
+
     p = model.params
     meta = dict(model.meta)
     meta.update(format=FORMAT, version=VERSION, dim=model.dim, period=model.period,
                 base_params={k: float(v) for k, v in p.base_params._asdict().items()})
-    arrays: dict[str, np.ndarray] = {"meta.json": np.frombuffer(json.dumps(meta).encode(), np.uint8)}
+    arrays: dict[str, np.ndarray] = {"meta.json": np.frombuffer(json.dumps(meta, allow_nan=False).encode(), np.uint8)}
     for name in ("omega", "dt_base", "contraction", "center", "scale"):
         arrays[f"params/{name}"] = np.asarray(getattr(p, name), np.float32)
     _flat("forward", p.forward, arrays)
@@ -88,51 +99,102 @@ def save(path: str, model: Model) -> None:
     arrays["cycle/coef"] = np.asarray(model.cycle.coef, np.float64)
     for k in ("phase", "inner", "outer"):
         arrays[f"margins/{k}"] = np.asarray(model.margins[k], np.float64)
-    d = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(d):
-        raise InputError(f"cannot save model to {path!r}: folder {d!r} does not exist")
-    fd, tmp = tempfile.mkstemp(dir=d, prefix=".cpgjax-", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with files.atomic_open(path, "wb") as f:
+        np.savez(f, **arrays)
 
 
-def load(path: str) -> Model:
+def _bad(path, what):
+    return InputError(f"model file {path!r} {what}; refit it with `cpgjax fit`")
+
+
+def _read(path: str) -> tuple[dict, dict]:
+    """The archive's arrays and its parsed metadata, or one line saying why they are not a model."""
     if not os.path.exists(path):
         raise InputError(f"model file {path!r} does not exist")
+    if os.path.isdir(path):
+        raise InputError(f"model {path!r} is a folder; give the .npz file `cpgjax fit` wrote")
+    if not zipfile.is_zipfile(path):
+        hint = " (a .npy array, not a model)" if path.lower().endswith(".npy") else ""
+        raise InputError(f"{path!r} is not a cpgjax model file{hint}: a model is the .npz archive `cpgjax fit --out` writes")
     try:
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as e:
-        raise InputError(f"model file {path!r} is corrupt or not a cpgjax model ({type(e).__name__}); refit it with `cpgjax fit`") from None
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as e:
+        raise _bad(path, f"is corrupt ({type(e).__name__})") from None
     if "meta.json" not in arrays:
-        raise InputError(f"model file {path!r} is not a cpgjax model (no meta.json); refit it with `cpgjax fit`")
+        raise _bad(path, "is not a cpgjax model (no meta.json)")
     try:
-        meta = json.loads(bytes(arrays["meta.json"]).decode())
-    except (UnicodeDecodeError, json.JSONDecodeError):
-        raise InputError(f"model file {path!r} has corrupt metadata; refit it with `cpgjax fit`") from None
-    if meta.get("format") != FORMAT:
-        raise InputError(f"model file {path!r} is not a cpgjax model; refit it with `cpgjax fit`")
+        meta = json.loads(bytes(arrays.pop("meta.json")).decode())
+    except (UnicodeDecodeError, json.JSONDecodeError, TypeError, ValueError):
+        raise _bad(path, "has corrupt metadata") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise _bad(path, "is not a cpgjax model (its metadata is not a cpgjax-model record)")
     if meta.get("version") != VERSION:
-        raise InputError(f"model file {path!r} has format version {meta.get('version')}, this cpgjax reads version {VERSION}; refit it with this version")
-    try:
-        osc = oscillators.get(meta["base"])
-        base_params = osc.init(**meta["base_params"])
-        params = CPGParams(
-            forward=_unflat(arrays, "forward"), backward=_unflat(arrays, "backward"), base_params=base_params,
-            omega=jnp.asarray(arrays["params/omega"]), dt_base=jnp.asarray(arrays["params/dt_base"]),
-            contraction=jnp.asarray(arrays["params/contraction"]), center=jnp.asarray(arrays["params/center"]),
-            scale=jnp.asarray(arrays["params/scale"]), base=osc,
-        )
-        cyc = Cycle(coef=arrays["cycle/coef"], period=float(meta["period"]))
-        margins = {k: arrays[f"margins/{k}"] for k in ("phase", "inner", "outer")}
-    except KeyError as e:
-        raise InputError(f"model file {path!r} is incomplete (missing {e}); refit it with `cpgjax fit`") from None
-    if not params.forward or not params.backward or params.center.shape != (meta["dim"],):
-        raise InputError(f"model file {path!r} is incomplete or inconsistent; refit it with `cpgjax fit`")
-    return Model(params=params, cycle=cyc, margins=margins, meta=meta)
+        raise InputError(f"model file {path!r} is in format version {meta.get('version')!r}, but this cpgjax reads only "
+                         f"version {VERSION}; refit it with this version of cpgjax")
+    return arrays, meta
+
+
+def _array(arrays, path, key, shape=None, ndim=None):
+    if key not in arrays:
+        raise _bad(path, f"is incomplete (no {key})")
+    a = arrays[key]
+    if a.dtype.kind not in "fiu" or (ndim is not None and a.ndim != ndim) or (shape is not None and a.shape != shape):
+        want = f"shape {shape}" if shape is not None else f"{ndim}-D"
+        raise _bad(path, f"has {key} of shape {a.shape} ({a.dtype}), expected a numeric array of {want}")
+    if not np.all(np.isfinite(a)):
+        raise _bad(path, f"has non-finite values in {key}")
+    return a
+
+
+def _maps(arrays, path, prefix, d):
+    tree = _unflat(arrays, prefix)
+    names = sorted(tree)
+    if not names or any(not n.startswith("Dense_") or not n[6:].isdigit() or set(tree[n]) != {"kernel", "bias"} for n in names):
+        raise _bad(path, f"has a malformed {prefix} map (layers {names})")
+    ordered = sorted(names, key=lambda n: int(n[6:]))
+    width_in = d
+    for i, n in enumerate(ordered):
+        k, b = _array(arrays, path, f"{prefix}/{n}/kernel", ndim=2), _array(arrays, path, f"{prefix}/{n}/bias", ndim=1)
+        out = d if i == len(ordered) - 1 else k.shape[1]
+        if k.shape != (width_in, out) or b.shape != (out,):
+            raise _bad(path, f"has {prefix}/{n} of shapes {k.shape}/{b.shape}, which do not chain from {d}-D to {d}-D")
+        width_in = out
+    return tree
+
+
+def load(path: str, base_file: str | None = None) -> Model:
+    """Read a model file. Never runs code but a built-in or a trusted base oscillator (see :mod:`cpgjax.oscillators`).
+
+    ``base_file``: the user's oscillator file, for a model fitted on one (checked against the stored hash).
+    """
+    arrays, meta = _read(path)
+    d = meta.get("dim")
+    if not isinstance(d, int) or isinstance(d, bool) or not 2 <= d <= 4096:
+        raise _bad(path, f"has dim {d!r}, not a whole number >= 2")
+    period = meta.get("period")
+    if isinstance(period, bool) or not isinstance(period, (int, float)) or not (np.isfinite(period) and period > 0):
+        raise _bad(path, f"has period {period!r}, not a positive number of seconds")
+    osc = oscillators.from_spec(meta.get("base"), base_file, where=f"model file {path!r}")
+    bp = meta.get("base_params", {})
+    fields = osc.init()._fields if hasattr(osc.init(), "_fields") else ()
+    if not isinstance(bp, dict) or any(k not in fields for k in bp) or \
+            any(isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) for v in bp.values()):
+        raise _bad(path, f"has base_params {bp!r} that the {osc.name!r} oscillator does not take (it takes {', '.join(fields) or 'none'})")
+    scalars = {k: jnp.asarray(_array(arrays, path, f"params/{k}", shape=())) for k in ("omega", "dt_base", "contraction")}
+    vectors = {k: jnp.asarray(_array(arrays, path, f"params/{k}", shape=(d,))) for k in ("center", "scale")}
+    if not (float(scalars["omega"]) > 0 and float(scalars["dt_base"]) > 0 and np.all(np.asarray(vectors["scale"]) > 0)):
+        raise _bad(path, "has a non-positive omega, dt_base or scale")
+    coef = _array(arrays, path, "cycle/coef", ndim=2)
+    if coef.shape[1] != d or coef.shape[0] % 2 != 1:
+        raise _bad(path, f"has cycle/coef of shape {coef.shape}, expected [2K+1, {d}]")
+    margins = {k: _array(arrays, path, f"margins/{k}", ndim=1) for k in ("phase", "inner", "outer")}
+    if len({m.shape for m in margins.values()}) != 1:
+        raise _bad(path, "has margins of different lengths")
+    params = CPGParams(
+        forward=_maps(arrays, path, "forward", d), backward=_maps(arrays, path, "backward", d),
+        base_params=osc.init(**bp), base=osc, **scalars, **vectors,
+    )
+    if not isinstance(meta.setdefault("info", {}), dict):
+        raise _bad(path, "has malformed fit information (meta.info is not a record)")
+    return Model(params=params, cycle=Cycle(coef=coef, period=float(period)), margins=margins, meta=meta)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import tempfile
 
 import matplotlib
 
@@ -12,20 +11,15 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from cpgjax import cycle as cyc  # noqa: E402
+from cpgjax import files  # noqa: E402
 
 
 def savefig(fig, path: str, dpi: int = 110) -> None:
-    """Save through a temporary file in the same folder, then rename; always close the figure."""
-    d = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=d, prefix=".cpgjax-", suffix=os.path.splitext(path)[1] or ".png")
-    os.close(fd)
+    """Save atomically (:mod:`cpgjax.files`) in the format the name's ending says; always close the figure."""
+    fmt = os.path.splitext(path)[1].lstrip(".").lower() or "png"
     try:
-        fig.savefig(tmp, dpi=dpi)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+        with files.atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=dpi, format=fmt)
     finally:
         plt.close(fig)
 

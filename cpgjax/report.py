@@ -115,7 +115,7 @@ def check(model: Model, *, grid: int = 48, n_tube: int = 1024, n_recovery: int =
     learned = basin.reference_cycle(model)
     period = basin.learned_period(model)
     model_n = normalised(model)
-    rep = {"dim": model.dim, "base": model.meta.get("base"), "demo_period": model.period, "period": period,
+    rep = {"dim": model.dim, "base": model.base_name, "demo_period": model.period, "period": period,
            "period_error": abs(period - model.period) / model.period, "size": cyc.size(model.cycle)}
     rep.update(orbital_error(model, learned))
     if model.dim == 2:

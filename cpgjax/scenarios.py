@@ -34,7 +34,7 @@ def fig5(cfg: Fig5Config, out_dir: str) -> dict:
     """Fit every (shape, base) pair, write fig5.png, fig5.json and the models; return the summary."""
     import matplotlib.pyplot as plt
 
-    from cpgjax import fit, model as model_io, plots, report, shapes
+    from cpgjax import files, fit, model as model_io, plots, report, shapes
     from cpgjax.basin import plots as basin_plots
 
     os.makedirs(out_dir, exist_ok=True)
@@ -62,10 +62,7 @@ def fig5(cfg: Fig5Config, out_dir: str) -> dict:
     png = os.path.join(out_dir, "fig5.png")
     plots.savefig(fig, png)
     summary = {"figure": png, "results": rows}
-    tmp = os.path.join(out_dir, ".fig5.json.tmp")
-    with open(tmp, "w") as f:
-        json.dump(summary, f, indent=2)
-    os.replace(tmp, os.path.join(out_dir, "fig5.json"))
+    files.write_text(os.path.join(out_dir, "fig5.json"), json.dumps(summary, indent=2))
     return summary
 
 

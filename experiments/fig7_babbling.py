@@ -13,13 +13,14 @@ import argparse
 import json
 import os
 import sys
-import tempfile
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
+
+from cpgjax import files  # noqa: E402
 
 
 def desired_path(shape: str, centre=(465.0, 182.0), size=60.0, n=120) -> np.ndarray:
@@ -55,15 +56,8 @@ def get_config(argv=None):
 
 
 def _atomic(path, write):
-    d = os.path.dirname(path) or "."
-    fd, tmp = tempfile.mkstemp(dir=d, suffix=os.path.splitext(path)[1])
-    os.close(fd)
-    try:
+    with files.atomic_path(path) as tmp:
         write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
 
 
 def run(cfg) -> dict:

@@ -6,7 +6,7 @@
 """
 from cpgjax.basin.reference import learned_period, reference_cycle
 from cpgjax.basin.starts import box_starts, default_box, grid_axes, grid_starts, in_band, tube_starts
-from cpgjax.basin.engine import SweepResult, summary, sweep
+from cpgjax.basin.engine import SweepResult, check_memory, default_memory, host_bytes, summary, sweep
 
 __all__ = ["reference_cycle", "learned_period", "grid_starts", "grid_axes", "box_starts", "tube_starts",
-           "default_box", "in_band", "sweep", "summary", "SweepResult"]
+           "default_box", "in_band", "sweep", "summary", "SweepResult", "check_memory", "default_memory", "host_bytes"]

@@ -1,8 +1,10 @@
 """``cpgjax basin MODEL``: sweep a model's basin of attraction, print it, draw it."""
 from __future__ import annotations
 
-import json
+import math
 import os
+
+from cpgjax.cli_args import PLOT_SUFFIXES, add_base_option, dump_json, memory_arg, open_model, seed_arg
 
 
 def _use_all_cpu_cores():
@@ -30,6 +32,9 @@ def register(subparsers):
     p.add_argument("model", help="model file (.npz from `cpgjax fit`)")
     p.add_argument("--grid", type=int, default=256, help="2-D: N x N grid of starts (default 256)")
     p.add_argument("--starts", type=int, default=65536, help="N-D: number of quasi-random starts (default 65536)")
+    p.add_argument("--memory", type=memory_arg, default=None, metavar="SIZE",
+                   help="host-memory budget of the sweep, e.g. 8G (default: half the free memory, at most 4G); "
+                        "a sweep that would need more is refused before it starts")
     p.add_argument("--tube", type=float, default=None, metavar="RADIUS",
                    help="N-D: start in the margin tube scaled by RADIUS instead of the box")
     p.add_argument("--box", type=float, nargs="+", default=None, metavar="LO_HI",
@@ -41,26 +46,32 @@ def register(subparsers):
     p.add_argument("--method", choices=("euler", "rk4"), default="euler")
     p.add_argument("--backend", choices=("auto", "reference", "native", "xla", "pallas"), default="auto")
     p.add_argument("--chunk", type=int, default=None, help="starts in flight at once (bounds memory)")
-    p.add_argument("--seed", type=int, default=0, help="quasi-random scrambling seed (N-D)")
+    p.add_argument("--seed", type=seed_arg, default=0, help="quasi-random scrambling seed (N-D; 0 .. 2^32-1)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--plot", metavar="PNG", default=None, help="save the field view and the basin map")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_base_option(p)
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     _use_all_cpu_cores()
     from cpgjax import basin
+    from cpgjax import files
     from cpgjax.errors import InputError
-    from cpgjax.model import load
 
     if args.plot is not None:
-        d = os.path.dirname(os.path.abspath(args.plot))
-        if not os.path.isdir(d):
-            raise InputError(f"cannot write plot {args.plot!r}: folder {d!r} does not exist")
-    if args.grid < 2 or args.grid > 65536:
-        raise InputError(f"--grid must be between 2 and 65536, got {args.grid}")
-    model = load(args.model)
+        files.check_output(args.plot, "plot", inputs=(args.model, args.base_file), suffixes=PLOT_SUFFIXES)
+    if args.grid < 2 or args.starts < 1:
+        raise InputError(f"--grid must be at least 2 and --starts at least 1, got {args.grid} and {args.starts}")
+    for name, v in (("--tube", args.tube), ("--grow", args.grow), ("--duration", args.duration), ("--dt", args.dt), ("--tol", args.tol)):
+        if v is not None and not (math.isfinite(v) and (v > 0 or (name == "--grow" and v >= 0))):
+            raise InputError(f"{name} must be a finite positive number, got {v}")
+    if args.chunk is not None and args.chunk < 1:
+        raise InputError(f"--chunk must be at least 1 start, got {args.chunk}")
+    model = open_model(args)
+    n = args.grid**2 if model.dim == 2 else args.starts
+    basin.check_memory(n, model.dim, args.memory or basin.default_memory(), plot=args.plot is not None)
     if model.dim == 2:
         starts = basin.grid_starts(model, args.grid, args.grow, args.box)
     elif args.tube is not None:
@@ -74,7 +85,7 @@ def run(args) -> int:
         _save_plot(args.plot, model, res, starts)
         s["plot"] = args.plot
     if args.json:
-        print(json.dumps(s, indent=2))
+        print(dump_json(s))
     else:
         def pct(x):
             return "n/a" if x is None else f"{100 * x:.1f} %"

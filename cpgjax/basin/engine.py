@@ -15,6 +15,7 @@ CPU, one GPU or eight.
 from __future__ import annotations
 
 import functools
+import os
 import sys
 import time
 from typing import Callable, NamedTuple
@@ -291,6 +292,29 @@ def sweep(model, starts, *, duration: float | None = None, dt: float | None = No
     return SweepResult(converged=converged, time_to_converge=ttc, final_phase=phase, final_distance=dist,
                        final_state=q_out, seconds=time.perf_counter() - t0,
                        steps_per_start=plan.n_ckpt * plan.every, dt=dt, tol=tol_abs, backend=be, devices=n_dev)
+
+
+def host_bytes(n: int, dim: int, plot: bool = False) -> int:
+    """Host memory a sweep of ``n`` starts needs at its peak: the starts, the results and the band test
+    (measured: ~100 B a start in 2-D from the 1024² and 2048² sweeps' resident sizes), and the plot's images."""
+    return int(n) * (64 + 24 * int(dim) + (32 if plot else 0))
+
+
+def default_memory() -> int:
+    """The default host-memory budget of a sweep: half the memory this machine has free now, at most 4 GiB."""
+    try:
+        free = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):  # pragma: no cover - not POSIX
+        free = 8 << 30
+    return int(min(4 << 30, free // 2))
+
+
+def check_memory(n: int, dim: int, budget: int, plot: bool = False, what: str = "the sweep") -> None:
+    """Refuse in one line a sweep whose host memory would exceed ``budget`` bytes (before anything is allocated)."""
+    need = host_bytes(n, dim, plot)
+    if need > budget:
+        raise InputError(f"{what} of {n:,} starts needs about {need / 2**30:.1f} GiB of memory, over the budget of "
+                         f"{budget / 2**30:.1f} GiB: use fewer starts (a smaller --grid or --starts) or raise --memory")
 
 
 def summary(result: SweepResult, model, in_band_mask=None, quantiles=(0.5, 0.9, 0.99)) -> dict:

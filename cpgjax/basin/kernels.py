@@ -52,6 +52,7 @@ import jax.numpy as jnp
 from jax import lax
 from jax.experimental import pallas as pl
 
+from cpgjax import oscillators
 from cpgjax.basin import fused
 from cpgjax.maps import mlp
 
@@ -100,7 +101,7 @@ def default_block(width: int) -> int:
 def supports(params, options: dict | None = None) -> bool:
     """Whether the kernel can run this CPG: a known base, tanh MLPs of equal hidden widths >= 16,
     and resident weights that fit in shared memory (width 128 at tf32x3 does not)."""
-    if params.base.name not in BASES:
+    if oscillators.builtin_name(params.base) not in BASES:  # a user's oscillator named "hopf" is not Hopf
         return False
     for m in (params.forward, params.backward):
         ls = mlp.layers(m)

@@ -6,6 +6,8 @@ import json
 import math
 import os
 
+from cpgjax import files
+from cpgjax.cli_args import seed_arg
 from cpgjax.errors import InputError
 
 COLOURS = {"red": (0.85, 0.05, 0.05), "green": (0.05, 0.75, 0.1), "blue": (0.05, 0.15, 0.9), "magenta": (0.85, 0.05, 0.8),
@@ -87,9 +89,7 @@ def cmd_mentor(args) -> int:
     from cpgjax.imitation import pipeline
 
     out = args.out
-    d = os.path.dirname(os.path.abspath(out))
-    if not os.path.isdir(d):
-        raise InputError(f"cannot write video {out!r}: folder {d!r} does not exist")
+    files.check_output(out, "video", inputs=(args.path, args.puppet), suffixes=(".mp4",))
     perf = pipeline.record_mentor(out, mentor_config(args), pipeline_config(args))
     size = perf.path[:, :2].max(0) - perf.path[:, :2].min(0)
     palms = " with each palm" if perf.path.shape[1] > 2 else ""
@@ -98,9 +98,32 @@ def cmd_mentor(args) -> int:
     return 0
 
 
+def check_out_dir(out: str, inputs) -> None:
+    """--out is a folder (made if missing) whose outputs never overwrite an input (a mentor.mp4 already there is kept)."""
+    if not str(out).strip():
+        raise InputError("--out is empty; give a folder for the outputs")
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise InputError(f"--out {out!r} is a file: give a folder for the outputs")
+    parent = os.path.dirname(files.resolve(out))
+    if not os.path.isdir(out) and not os.path.isdir(parent):
+        raise InputError(f"--out {out!r}: folder {parent!r} does not exist")
+    for src in inputs:
+        if not src or not os.path.exists(src):
+            continue
+        target = files.resolve(src)
+        if os.path.dirname(target) == files.resolve(out) and os.path.basename(target) != "mentor.mp4" and (
+                os.path.basename(target) in OUTPUT_FILES or os.path.basename(target).startswith("inverse")):
+            raise InputError(f"--out {out!r} would overwrite the input {src!r} (an output has that name); choose another folder")
+
+
+# What `cpgjax imitate` / `cpgjax demo` write into --out.
+OUTPUT_FILES = ("mentor.mp4", "imitator.mp4", "side_by_side.mp4", "fig8.png", "babbling.png", "cpg.npz", "report.json", "report.md")
+
+
 def cmd_imitate(args) -> int:
     from cpgjax.imitation import pipeline
 
+    check_out_dir(args.out, (args.video, args.puppet))
     s = pipeline.imitate(args.video, pipeline_config(args), args.out)
     print(json.dumps(s, indent=2, default=float) if args.json else pipeline.format_summary(s))
     return 0
@@ -115,7 +138,7 @@ def add_common(p):
                    help="limbs that imitate: left (the seed's left arm; default) or both arms (both palms marked, a 4-D CPG)")
     p.add_argument("--babble-batch", help="puppets babbling in parallel (default 8)")
     p.add_argument("--babble-trials", help="babbling trials per puppet (default 700)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed_arg, default=0, help="seed of babbling and the CPG fit (0 .. 2^32-1)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
 

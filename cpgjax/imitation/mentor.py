@@ -28,13 +28,12 @@ shows what they really drew, and that is what the imitator copies.
 from __future__ import annotations
 
 import os
-import tempfile
 from typing import Callable, NamedTuple
 
 import mujoco
 import numpy as np
 
-from cpgjax import shapes
+from cpgjax import files, shapes
 from cpgjax.errors import InputError
 from cpgjax.marionette import env as menv
 from cpgjax.marionette import puppet
@@ -388,15 +387,12 @@ class VideoWriter:
     def __init__(self, path: str, fps: float, size: tuple[int, int]):
         import cv2
 
-        d = os.path.dirname(os.path.abspath(path))
-        if not os.path.isdir(d):
-            raise InputError(f"cannot write video {path!r}: folder {d!r} does not exist")
-        fd, self.tmp = tempfile.mkstemp(dir=d, prefix=".cpgjax-", suffix=".mp4")
-        os.close(fd)
+        self._file = files.atomic_path(path)  # entered here, left by close() or abort()
+        self.tmp = self._file.__enter__()
         self.path, self.size = path, tuple(size)
         self._w = cv2.VideoWriter(self.tmp, cv2.VideoWriter_fourcc(*"mp4v"), float(fps), self.size)
         if not self._w.isOpened():
-            os.unlink(self.tmp)
+            self.abort()
             raise InputError("OpenCV cannot write mp4 video here (no mp4v encoder): install an OpenCV build with FFmpeg")
         self.frames = 0
 
@@ -408,12 +404,12 @@ class VideoWriter:
 
     def close(self):
         self._w.release()
-        os.replace(self.tmp, self.path)
+        self._file.__exit__(None, None, None)
 
     def abort(self):
         self._w.release()
-        if os.path.exists(self.tmp):
-            os.unlink(self.tmp)
+        err = RuntimeError("video aborted")
+        self._file.__exit__(RuntimeError, err, None)  # removes the temporary file, leaves the target as it was
 
     def __enter__(self):
         return self

@@ -35,13 +35,13 @@ import json
 import os
 import shutil
 import sys
-import tempfile
 import time
 from typing import NamedTuple
 
 import numpy as np
 
 from cpgjax import cycle as cyc
+from cpgjax import files
 from cpgjax.errors import InputError
 from cpgjax.imitation import babbling as bab
 from cpgjax.imitation import mentor as mt
@@ -85,31 +85,14 @@ def _bar(config: PipelineConfig, desc: str, total: int | None):
     return tqdm(total=total, desc=desc, disable=not config.progress, file=sys.stderr, leave=True, dynamic_ncols=True)
 
 
-def _atomic_write(path: str, write):
-    d = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=d, prefix=".cpgjax-", suffix=os.path.splitext(path)[1])
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def save_inverse(path: str, inv: bab.InverseModel):
     """The inverse model as .npz: standardisation and the MLP's float32 layers."""
     arrays = {k: np.asarray(getattr(inv, k), np.float64) for k in ("x_mean", "x_std", "y_mean", "y_std")}
     for layer, p in inv.params.items():
         for name, a in p.items():
             arrays[f"params/{layer}/{name}"] = np.asarray(a, np.float32)
-
-    def write(tmp):
-        with open(tmp, "wb") as f:
-            np.savez(f, **arrays)
-
-    _atomic_write(path, write)
+    with files.atomic_open(path, "wb") as f:
+        np.savez(f, **arrays)
 
 
 def load_inverse(path: str) -> bab.InverseModel:
@@ -692,7 +675,8 @@ def imitate(video_path: str, config: PipelineConfig | None = None, out_dir: str 
 
     mentor_out = os.path.join(out_dir, "mentor.mp4")
     if os.path.abspath(mentor_out) != os.path.abspath(video_path):
-        _atomic_write(mentor_out, lambda tmp: shutil.copyfile(video_path, tmp))
+        with files.atomic_path(mentor_out) as tmp:
+            shutil.copyfile(video_path, tmp)
     imitator_out = os.path.join(out_dir, "imitator.mp4")
     n_frames = int(round(config.imitator_loops * model.period * rate))
     bar = _bar(config, "imitator: playing the CPG and filming", n_frames)
@@ -774,8 +758,8 @@ def imitate(video_path: str, config: PipelineConfig | None = None, out_dir: str 
     summary["seconds"] = float(time.perf_counter() - t_start)
     js = json.dumps(summary, indent=2, default=float)
     md = _report_md(summary)
-    _atomic_write(os.path.join(out_dir, "report.json"), lambda tmp: open(tmp, "w").write(js))
-    _atomic_write(os.path.join(out_dir, "report.md"), lambda tmp: open(tmp, "w").write(md))
+    files.write_text(os.path.join(out_dir, "report.json"), js)
+    files.write_text(os.path.join(out_dir, "report.md"), md)
     bar.update(1)
     bar.close()
     return summary
@@ -833,5 +817,5 @@ def demo(out_dir: str = "cpgjax-demo", mentor_config: mt.MentorConfig | None = N
     summary["mentor"]["scripted_path_size_px"] = float(bab.path_size(perf.path[:, :2]))
     summary["seconds_total"] = float(time.perf_counter() - t0)
     js = json.dumps(summary, indent=2, default=float)
-    _atomic_write(os.path.join(out_dir, "report.json"), lambda tmp: open(tmp, "w").write(js))
+    files.write_text(os.path.join(out_dir, "report.json"), js)
     return summary

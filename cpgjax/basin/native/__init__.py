@@ -30,6 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from cpgjax import oscillators
 from cpgjax.basin import fused
 from cpgjax.maps import mlp
 
@@ -133,7 +134,7 @@ def unavailable_reason() -> str:
 
 def supports(params) -> bool:
     """A known base, tanh MLPs with one hidden width (a multiple of 8, at most 256), D <= 8."""
-    if params.base.name not in BASES or not (2 <= params.center.shape[-1] <= MAX_D):
+    if oscillators.builtin_name(params.base) not in BASES or not (2 <= params.center.shape[-1] <= MAX_D):
         return False
     widths, depth = set(), 0
     for m in (params.forward, params.backward):
