@@ -64,7 +64,60 @@ def limbs4d(phase):
     return np.concatenate([a, 0.7 * b], -1)
 
 
-SHAPES = {"ellipse": ellipse, "bean": bean, "heart": heart, "trefoil3d": trefoil3d, "limbs4d": limbs4d}
+# -- shapes with the corners people draw and record (sharp turns, cusps, a zero-speed tip, a narrow waist) --
+
+def superellipse(phase, n: float = 100.0):
+    """A rounded square |x|^n + |y|^n = 1: four tight corners (curvature radius ~0.5 % of the size at n = 100)."""
+    c, s = np.cos(phase), np.sin(phase)
+    r = (np.abs(c) ** n + np.abs(s) ** n) ** (-1.0 / n)  # polar form: drawn at a moderate, varying speed
+    return np.stack([r * c, r * s], -1)
+
+
+def teardrop(phase, m: float = 3.0):
+    """x = cos t, y = sin t sin^m(t/2): a pointed tip at (1, 0) where the motion stops dead (zero speed)."""
+    phase = np.asarray(phase, float)
+    return np.stack([np.cos(phase), np.sin(phase) * np.sin(phase / 2) ** m], -1)
+
+
+def heart_cusps(phase):
+    """The classic heart with both its cusps kept: the notch and the tip, each a zero-speed point."""
+    phase = np.asarray(phase, float)
+    x = 16 * np.sin(phase) ** 3
+    y = 13 * np.cos(phase) - 5 * np.cos(2 * phase) - 2 * np.cos(3 * phase) - np.cos(4 * phase)
+    return np.stack([x, y], -1) / 16.0
+
+
+def star(phase, points: int = 5, depth: float = 0.5):
+    """A star with pointed tips (true corners: zero curvature radius) and round inner bends."""
+    phase = np.asarray(phase, float)
+    r = 1.0 - depth * (1.0 - (1.0 - np.abs(np.sin(points * phase / 2))) ** 2)
+    return np.stack([r * np.cos(phase), r * np.sin(phase)], -1)
+
+
+def waist(phase, gap: float = 0.06):
+    """Two lobes joined by a narrow waist: the two sides of the neck stay ``gap`` of the size apart."""
+    phase = np.asarray(phase, float)
+    # The size (bounding-box diagonal) is sqrt(2^2 + 1.2^2) ~ 2.33; the neck's full width is 2 * 0.6 * w.
+    w = gap * np.hypot(2.0, 1.2) / 1.2
+    return np.stack([np.cos(phase), 0.6 * np.sin(phase) * (w + (1 - w) * np.cos(phase) ** 2) / 1.0], -1)
+
+
+def gait(phase):
+    """A hip-knee loop shaped like human walking (degrees): hip flexion swings 30 deg while the knee bends a little
+    at loading and 60 deg in swing, then extends fully just before heel strike: a sharp turn (vertical tangent)."""
+    phase = np.asarray(phase, float) % (2 * np.pi)
+    hip = 15.0 + 18.0 * np.cos(phase)
+    u = np.clip((phase - np.pi) / np.pi, 0.0, 1.0)  # swing: phase pi .. 2 pi
+    swing = np.where(phase > np.pi, 2.2 * u * (1.0 - u) ** 0.35, 0.0)
+    load = np.exp(-(((phase - 0.7) / 0.35) ** 2))
+    knee = 4.0 + 60.0 * swing + 14.0 * load
+    return np.stack([hip, knee], -1)
+
+
+SHAPES = {"ellipse": ellipse, "bean": bean, "heart": heart, "trefoil3d": trefoil3d, "limbs4d": limbs4d,
+          "superellipse": superellipse, "teardrop": teardrop, "heart_cusps": heart_cusps, "star": star, "waist": waist,
+          "gait": gait}
+CORNER_SHAPES = ("superellipse", "teardrop", "heart_cusps", "star", "waist", "gait")
 
 
 def get(name: str):
