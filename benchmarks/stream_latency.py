@@ -5,11 +5,12 @@
 The emulator runs in its own process (as a real controller is its own
 device), on a pseudo-terminal opened by pyserial like a real port. The stream
 plays a stand-in model (random-weight maps, Hopf base, ``--dim`` joints) for
-``--ticks`` ticks, then ramps to rest and releases. Reported: tick lateness
-p50/p99/max, CPG step compute, write time, whole-tick work, overruns, and
-lost packets = target packets sent - target packets the emulator parsed
-(plus any protocol/CRC error it logged). Targets: p99 lateness < 1 ms,
-CPG compute < 100 µs, zero lost packets.
+``--ticks`` / ``--rate`` seconds of wall time, then ramps to rest and
+releases. Reported: tick lateness p50/p99/max, CPG step compute, write time,
+whole-tick work, overruns, achieved rate, the degraded flag, and lost packets
+= target packets sent - target packets the emulator parsed (plus any
+protocol/CRC error it logged). Targets: p99 lateness < 1 ms, CPG compute
+< 100 µs, zero lost packets, not degraded.
 
 ``--backend jax`` forces the jitted JAX step (on a GPU host, JAX's default
 device is used, so the same command measures the GPU dispatch).
@@ -27,6 +28,7 @@ import tomllib
 
 import serial
 
+from cpgjax import files
 from cpgjax.hardware import calibration as calib
 from cpgjax.hardware import demo, streamer
 
@@ -44,6 +46,8 @@ def main(argv=None) -> int:
     ap.add_argument("--realtime", type=int, default=0, metavar="PRIO", help="SCHED_FIFO priority of the loop (0 = off)")
     ap.add_argument("--json", help="write the results here")
     args = ap.parse_args(argv)
+    if args.json:
+        files.check_output(args.json, "--json")
 
     model = demo.toy_model(args.dim, 1.0, width=args.width)
     text = calib.template(model, args.device)
@@ -87,17 +91,20 @@ def main(argv=None) -> int:
                method=args.method, wall_s=wall, reason=res.reason, released=res.released, emulator_released=state["released"],
                packets_received=received, packets_expected=expected, lost_packets=expected - received,
                device_errors=len(errors), cpu=os.sched_getaffinity(0).__len__())
-    print(json.dumps(out, indent=1))
-    ok = (out["lateness_us"]["p99"] < 1000 and out["compute_us"]["p99"] < 100 and out["lost_packets"] == 0
-          and out["device_errors"] == 0)
+    print(json.dumps(out, indent=1, allow_nan=False))
+    lat99, cpu99 = out["lateness_us"]["p99"], out["compute_us"]["p99"]  # None when no tick was recorded
+    ok = (lat99 is not None and lat99 < 1000 and cpu99 is not None and cpu99 < 100 and out["lost_packets"] == 0
+          and out["device_errors"] == 0 and not out["degraded"])
+    n = lambda v: "-" if v is None else f"{v:.0f}"  # noqa: E731 - None: no tick was recorded
     print(f"\n{args.device} {args.rate:g} Hz x {tel.ticks} ticks ({tel.backend} {args.method}, D={args.dim}, width {args.width}, "
           f"{'SCHED_FIFO' if tel.realtime else 'normal scheduling'}): "
-          f"lateness p50 {out['lateness_us']['p50']:.0f} / p99 {out['lateness_us']['p99']:.0f} / max {out['lateness_us']['max']:.0f} µs; "
-          f"CPG p50 {out['compute_us']['p50']:.0f} / p99 {out['compute_us']['p99']:.0f} µs; "
-          f"write p99 {out['write_us']['p99']:.0f} µs; work p99 {out['work_us']['p99']:.0f} µs; overruns {tel.overruns}; "
+          f"lateness p50 {n(out['lateness_us']['p50'])} / p99 {n(lat99)} / max {n(out['lateness_us']['max'])} µs; "
+          f"CPG p50 {n(out['compute_us']['p50'])} / p99 {n(cpu99)} µs; "
+          f"write p99 {n(out['write_us']['p99'])} µs; work p99 {n(out['work_us']['p99'])} µs; overruns {tel.overruns}; "
+          f"achieved {n(out['achieved_hz'])} Hz{' (DEGRADED)' if out['degraded'] else ''}; "
           f"lost {out['lost_packets']}; device errors {out['device_errors']} -> {'PASS' if ok else 'FAIL'}")
     if args.json:
-        calib.write_atomic(args.json, json.dumps(out, indent=1) + "\n")
+        files.write_text(args.json, json.dumps(out, indent=1, allow_nan=False) + "\n")
     return 0 if ok else 1
 
 

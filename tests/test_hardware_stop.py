@@ -22,7 +22,8 @@ def files(tmp_path_factory):
     out = {}
     m = demo.toy_model(2)
     mdl.save(str(d / "toy.npz"), m)
-    mdl.save(str(d / "nan.npz"), demo.toy_model(2, poison=True))
+    # Finite weights (a file model.load accepts) whose first CPG step overflows.
+    mdl.save(str(d / "nan.npz"), demo.toy_model(2, blowup=True))
     for kind in ("maestro", "dynamixel"):
         p = d / f"{kind}.toml"
         p.write_text(calib.template(m, kind))

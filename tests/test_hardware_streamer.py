@@ -123,7 +123,9 @@ def test_speed_and_amplitude_changes_are_smooth():
     with emulator.MaestroEmulator() as dev:
         res = streamer.run(m, cal, open_port(dev), cfg, stepper=ellipse_stepper(), control=control, on_tick=on_tick)
     assert res.code == 0
-    q = np.array(seen[:int(2.0 * RATE)])
+    # The motion ticks (the duration is wall time: a late tick skips slots, so there may be
+    # fewer than 2 s x RATE of them); the ramp's ticks follow.
+    q = np.array(seen[:res.telemetry.motion_ticks])
     # Motion per tick of wall time: a late tick skips the ticks it missed, and the CPG
     # catches up over them (drift-free), so divide by the tick numbers that passed.
     d = np.linalg.norm(np.diff(q, axis=0), axis=1) / np.diff(np.array(ticks[:len(q)]))

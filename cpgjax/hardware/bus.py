@@ -128,11 +128,22 @@ def _status_ok(p, dxl_id, what):
     return p
 
 
+# The DYNAMIXEL health read: one read covers Hardware Error Status (70) .. Bus Watchdog (98).
+DXL_HEALTH = (dxl.HARDWARE_ERROR_STATUS[0], dxl.BUS_WATCHDOG[0] - dxl.HARDWARE_ERROR_STATUS[0] + 1)
+
+
+def poll_reply_bytes(cal: Calibration, req: Request) -> int:
+    """Bytes of the answer to the health query ``req`` (``poll(i)``) on the line, 0 if none is expected."""
+    if req.reply is None:
+        return 0
+    if cal.kind == "maestro":
+        return int(req.reply)
+    return len(dxl.status(req.reply, 0, bytes(DXL_HEALTH[1])))
+
+
 def dynamixel(cal: Calibration) -> Bus:
     ids = [s.channel for s in cal.servos]
-    # One read covers Hardware Error Status (70) .. Bus Watchdog (98).
-    span_addr = dxl.HARDWARE_ERROR_STATUS[0]
-    span = (span_addr, dxl.BUS_WATCHDOG[0] - span_addr + 1)
+    span = DXL_HEALTH
 
     def targets(units):
         return dxl.goal_positions(ids, units)

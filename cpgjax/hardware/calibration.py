@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 import tomllib
 from typing import NamedTuple
 
@@ -197,8 +196,8 @@ def parse(doc: dict, path: str = "calibration") -> Calibration:
             raise InputError(f"{path}: {where}: missing {chan_key}")
         joint = _int(path, where, "joint", s["joint"])
         channel = _int(path, where, chan_key, s[chan_key])
-        if joint < 0:
-            raise InputError(f"{path}: {where}: joint must be >= 0")
+        if not 0 <= joint < 2**31:
+            raise InputError(f"{path}: {where}: joint {joint} is not a CPG output index (0, 1, ...)")
         if kind == "maestro" and not 0 <= channel <= 23:
             raise InputError(f"{path}: {where}: channel {channel} outside 0..23")
         if kind == "dynamixel" and not 0 <= channel <= 252:
@@ -241,15 +240,27 @@ def parse(doc: dict, path: str = "calibration") -> Calibration:
 
 
 def load(path: str) -> Calibration:
+    """Read and validate a calibration file; every problem is one line (InputError)."""
     if not os.path.exists(path):
         raise InputError(f"calibration file {path!r} does not exist; write one with `cpgjax calibrate --template MODEL --out {path}`")
+    if os.path.isdir(path):
+        raise InputError(f"calibration file {path!r} is a folder; give the TOML file (e.g. servos.toml)")
     try:
         with open(path, "rb") as f:
-            doc = tomllib.load(f)
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(f"calibration file {path!r} is not valid TOML ({e})") from None
+            raw = f.read()
     except OSError as e:
         raise InputError(f"cannot read calibration file {path!r} ({e.strerror})") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line = raw[:e.start].count(b"\n") + 1
+        raise InputError(f"calibration file {path!r} is not UTF-8 text (byte 0x{raw[e.start]:02x} on line {line}); "
+                         "save it as UTF-8") from None
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        msg = " ".join(str(e).split())
+        raise InputError(f"calibration file {path!r} is not valid TOML ({msg})") from None
     return parse(doc, path)
 
 
@@ -323,18 +334,3 @@ def template(model, kind: str = "maestro") -> str:
             f"max_speed = {speed[j]:.6g}   # twice the demo's fastest speed on this joint",
         ]
     return "\n".join(lines) + "\n"
-
-
-def write_atomic(path: str, text: str) -> None:
-    d = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(d):
-        raise InputError(f"cannot write {path!r}: folder {d!r} does not exist")
-    fd, tmp = tempfile.mkstemp(dir=d, prefix=".cpgjax-", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise

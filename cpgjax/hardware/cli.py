@@ -7,8 +7,12 @@
 
 ``--device`` is ``maestro:PORT[@BAUD]`` or ``dynamixel:PORT[@BAUD]``. The
 stream prints one line on stderr saying why it stopped and what it did to
-the servos, and a JSON telemetry line on stdout; its exit status is 0 when
-``--duration`` ran out, 130/143 after SIGINT/SIGTERM, 1 after a fault.
+the servos, and a JSON telemetry line on stdout (strict JSON: no NaN); its
+exit status is 0 when ``--duration`` (wall time) ran out, 130/143 after
+SIGINT/SIGTERM, 1 after a fault. Bad input, output paths included, is refused
+in one line (exit 2) before any port is opened: a --rate above
+``streamer.MAX_RATE`` or above what the line's baud carries, a --log or
+--telemetry that cannot be written, a jog channel the controller lacks.
 """
 from __future__ import annotations
 
@@ -21,9 +25,11 @@ import sys
 import threading
 import time
 
+from cpgjax import files
 from cpgjax.errors import InputError
 
 DEFAULT_BAUD = {"maestro": 115200, "dynamixel": 57600}
+CHANNELS = {"maestro": (0, 23), "dynamixel": (0, 252)}  # Mini Maestro 24 channels; DYNAMIXEL IDs (253+ reserved/broadcast)
 
 
 def parse_device(spec: str):
@@ -80,8 +86,10 @@ def register(subparsers) -> None:
     s.add_argument("model", help="model file (cpgjax fit)")
     s.add_argument("--device", required=True, help="maestro:PORT[@BAUD] or dynamixel:PORT[@BAUD]")
     s.add_argument("--calibration", required=True, help="servo calibration (TOML), see `cpgjax calibrate --template`")
-    s.add_argument("--rate", type=_positive("--rate"), default=100.0, help="ticks per second (default 100)")
-    s.add_argument("--duration", type=_positive("--duration"), default=None, help="seconds to play, then rest and release")
+    s.add_argument("--rate", type=_positive("--rate"), default=100.0,
+                   help="ticks per second (default 100; at most 2000 and what the baud carries)")
+    s.add_argument("--duration", type=_positive("--duration"), default=None,
+                   help="seconds of wall time to play, then rest and release")
     s.add_argument("--speed", type=_positive("--speed"), default=1.0, help="speed factor (1 = the demo's period)")
     s.add_argument("--amplitude", type=_positive("--amplitude"), default=1.0, help="amplitude factor about the cycle's center")
     s.add_argument("--tau", type=float, default=0.5, help="time constant (s) of online speed/amplitude changes")
@@ -96,6 +104,16 @@ def register(subparsers) -> None:
     s.set_defaults(func=_stream)
 
 
+def _check_out(path: str, flag: str, inputs=()) -> str:
+    """``files.check_output`` with the flag's name in the message, and the command's inputs protected."""
+    if path is not None and str(path).strip():
+        target = files.resolve(path)
+        for src in inputs:
+            if src and os.path.exists(src) and files.resolve(src) == target:
+                raise InputError(f"{flag} {path!r} is the input {src!r}: writing it would destroy it; give another file name")
+    return files.check_output(path, flag, ())
+
+
 def _calibrate(args) -> int:
     from cpgjax import model as mdl
     from cpgjax.hardware import calibration as calib
@@ -105,10 +123,11 @@ def _calibrate(args) -> int:
             raise InputError("give either --template MODEL --out FILE or --device ... --channel N, not both")
         if not args.out:
             raise InputError("--template needs --out FILE (e.g. --out servos.toml)")
+        _check_out(args.out, "--out", (args.template,))
         if os.path.exists(args.out) and not args.force:
             raise InputError(f"{args.out!r} exists; pass --force to overwrite it")
         text = calib.template(mdl.load(args.template), args.kind or "maestro")
-        calib.write_atomic(args.out, text)
+        files.write_text(args.out, text)
         print(f"wrote {args.out}: edit channels, ranges, rest pose and max_speed, then try `cpgjax stream {args.template} "
               f"--device ... --calibration {args.out} --dry-run`")
         return 0
@@ -127,6 +146,10 @@ def _jog(args) -> int:
 
     kind, path, baud = parse_device(args.device)
     ch = int(args.channel)
+    lo_ch, hi_ch = CHANNELS[kind]
+    if not lo_ch <= ch <= hi_ch:
+        what = "Maestro channel" if kind == "maestro" else "DYNAMIXEL ID"
+        raise InputError(f"--channel {ch}: a {what} is {lo_ch}..{hi_ch}")
     if kind == "maestro":
         lo, hi, unit, rate = 500.0, 2500.0, "µs", 1000.0  # µs/s while moving
         pos = args.start if args.start is not None else 1500.0
@@ -148,6 +171,7 @@ def _jog(args) -> int:
     if not lo <= pos <= hi:
         raise InputError(f"--start {pos:g} outside {lo:g}..{hi:g} {unit}")
     port = open_port(path, baud)
+    released = False
     try:
         if kind == "dynamixel":
             port.write(dxl.write(ch, dxl.TORQUE_ENABLE, 1))
@@ -177,7 +201,14 @@ def _jog(args) -> int:
             print(f"channel {ch} at {pos:g} {unit}", flush=True)
         port.write(off())
         port.flush()
+        released = True
     finally:
+        if not released:  # Ctrl-C or a failure while jogging: still let the servo go
+            try:
+                port.write(off())
+                port.flush()
+            except Exception:  # noqa: BLE001 - the port may be gone; nothing more can be done
+                pass
         port.close()
     return 0
 
@@ -201,6 +232,14 @@ def _stream(args) -> int:
     from cpgjax.hardware import streamer
 
     kind, path, baud = parse_device(args.device)
+    # Outputs first: a bad --log / --telemetry costs nothing, and no port is opened.
+    inputs = (args.model, args.calibration)
+    if args.log is not None:
+        _check_out(args.log, "--log", inputs)
+    if args.telemetry is not None:
+        _check_out(args.telemetry, "--telemetry", inputs)
+    if args.log is not None and args.telemetry is not None and files.resolve(args.log) == files.resolve(args.telemetry):
+        raise InputError(f"--log and --telemetry are the same file {args.log!r}; give two names")
     model = mdl.load(args.model)
     cal = calib.load(args.calibration)
     if cal.kind != kind:
@@ -212,7 +251,8 @@ def _stream(args) -> int:
         raise InputError("--realtime must be 0 (off) or a SCHED_FIFO priority 1..99")
     cfg = streamer.StreamConfig(rate=args.rate, duration=args.duration, speed=args.speed, amplitude=args.amplitude,
                                 tau=args.tau, method=args.method, backend=args.backend, realtime=args.realtime)
-    log = open(args.log, "w") if args.log else None
+    # The dry run rehearses the real one: the same line limit applies.
+    streamer.check_rate(cal, args.rate, baud, cfg.poll_period)
     stop = streamer.Stop()
     controls: queue.Queue = queue.Queue()
 
@@ -224,20 +264,28 @@ def _stream(args) -> int:
             except queue.Empty:
                 return out
 
+    def warn(line):
+        print(f"cpgjax: warning: {line}", file=sys.stderr, flush=True)
+
     if args.control:
         threading.Thread(target=_stdin_control, args=(controls,), daemon=True).start()
     old = {sig: signal.signal(sig, lambda n, f: stop.request(signal.Signals(n).name)) for sig in (signal.SIGINT, signal.SIGTERM)}
+    log = None
     try:
-        port = streamer.DryPort(log) if args.dry_run else open_port(path, baud)
-        if log is not None and not args.dry_run:
-            port = _LoggedPort(port, log)
+        port = None if args.dry_run else open_port(path, baud)
         try:
-            res = streamer.run(model, cal, port, cfg, stop=stop, control=control if args.control else None)
+            log = open(args.log, "w", encoding="utf-8") if args.log else None  # streamed line by line
+            if port is None:
+                port = streamer.DryPort(log)
+            elif log is not None:
+                port = _LoggedPort(port, log)
+            res = streamer.run(model, cal, port, cfg, stop=stop, control=control if args.control else None, warn=warn)
         finally:
-            try:
-                port.close()
-            except Exception:  # noqa: BLE001 - the port may already be gone; nothing left to do with it
-                pass
+            if port is not None:
+                try:
+                    port.close()
+                except Exception:  # noqa: BLE001 - the port may already be gone; nothing left to do with it
+                    pass
     finally:
         for sig, h in old.items():
             signal.signal(sig, h)
@@ -245,10 +293,10 @@ def _stream(args) -> int:
             log.close()
     summary = res.telemetry.summary()
     summary.update(reason=res.reason, rested=res.rested, released=res.released, dry_run=bool(args.dry_run))
-    text = json.dumps(summary)
+    text = json.dumps(summary, allow_nan=False)  # strict JSON: a NaN here is a bug, and fails loudly
     print(text, flush=True)
     if args.telemetry:
-        calib.write_atomic(args.telemetry, text + "\n")
+        files.write_text(args.telemetry, text + "\n")
     what = ("ramped to rest and " if res.rested else "did not reach rest, ") + (
         f"released {len(cal.servos)} servo(s)" if res.released else "could NOT release the servos")
     head = f"stream stopped by {res.reason}" if res.reason in ("SIGINT", "SIGTERM") else f"stream stopped: {res.reason}"

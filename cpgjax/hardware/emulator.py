@@ -153,6 +153,7 @@ class MaestroEmulator(PtyDevice):
         self.commands = 0  # valid packets executed
         self.target_packets = 0  # packets that set targets
         self.history: list[tuple] = []  # targets after each target packet
+        self.times: list[float] = []  # time.monotonic() each target packet was read (one per history entry)
         self.counts: dict[int, int] = {}
         self.last_valid = time.monotonic()
         self._last_move = time.monotonic()
@@ -172,7 +173,9 @@ class MaestroEmulator(PtyDevice):
                 continue
             if item.device is not None and item.device != self.device_number:
                 continue  # another device on the line
+            before = self.target_packets
             reply = self._execute(item)
+            self.times.extend([now] * (self.target_packets - before))
             if reply is None:
                 self._error(ms.ERR_PROTOCOL)
                 continue
@@ -366,6 +369,7 @@ class DynamixelEmulator(PtyDevice):
         self.sync_writes = 0  # Sync Writes of Goal Position
         self.bad_packets: list[str] = []  # "crc" / "length" / "instruction"
         self.writes: list[tuple[int, int, bytes]] = []  # (id, address, data) of every write applied, in order
+        self.sync_write_times: list[float] = []  # time.monotonic() each Goal Position Sync Write was read
         self._last = time.monotonic()
 
     def handle(self, chunk, now):
@@ -408,6 +412,7 @@ class DynamixelEmulator(PtyDevice):
                         self.writes.append((s.id, addr, bytes(body[k + 1:k + 1 + size])))
             if (addr, size) == dxl.GOAL_POSITION:
                 self.sync_writes += 1
+                self.sync_write_times.append(now)
             return b""
         if p.instruction == dxl.SYNC_READ:
             addr, size = struct.unpack_from("<HH", p.params)

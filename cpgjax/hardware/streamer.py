@@ -1,27 +1,47 @@
-"""The streamer: a fixed-rate loop from the CPG to the servos.
+"""The streamer: a fixed-rate loop from the CPG to the servos, on the wall clock.
 
 Each tick k wakes at the absolute deadline t0 + k T (never "now + T", so
 timing errors do not accumulate), then
 
-1. steps the CPG by T (more steps if ticks were missed: an *overrun*, counted);
-   speed and amplitude follow their requested values through a first-order
-   filter, s <- s + (s* - s)(1 - exp(-T / tau)), applied as omega * s and
-   scale * a, so a change bends the rhythm instead of jumping it;
+1. steps the CPG by T. A tick that wakes late skips the tick slots it missed
+   (an *overrun*, counted): nothing is sent for them, but the CPG still runs
+   their steps before this tick's packet, so the rhythm keeps wall-clock time
+   and the servos get fewer, larger (still slew-limited) steps. That catch-up
+   is capped at ``CATCHUP_BUDGET_S`` of compute per tick; steps past the cap
+   are dropped (the CPG falls behind the wall clock: ``cpg_lag_s``), so a host
+   too slow for the CPG itself still ticks, still checks for a stop request
+   every tick, and ends on time. Speed and amplitude follow their requested
+   values through a first-order filter, s <- s + (s* - s)(1 - exp(-T / tau)),
+   applied as omega * s and scale * a, so a change bends the rhythm instead of
+   jumping it;
 2. refuses a non-finite CPG state (the tick raises, and the stop path runs);
 3. clamps each servo's joint value into its limits, then moves the commanded
-   value toward it by at most max_speed * T (the slew limit);
+   value toward it by at most max_speed * (time since the last packet): the
+   slew limit;
 4. converts through the calibration and writes one packet for all servos;
 5. every ``poll_period`` sends a health query and checks earlier answers; no
    answer within ``reply_timeout`` is a serial timeout.
 
+``duration`` is wall time: the stream stops at the first tick at or after
+t0 + duration, however many ticks ran. Rates above ``MAX_RATE`` are refused
+(``check_rate``, which the CLI also runs against the serial line's baud); a
+rate the host cannot hold is *degraded*: a one-line ``warn`` once it is seen
+(after ``WARN_AFTER_S`` of motion, or at the end), and the telemetry says so.
+
 Stopping (duration reached, a signal, an exception, a device fault, a serial
 timeout) ramps the commands to the rest pose under the same slew limit while
 the port still works, then releases the servos (Maestro target 0, DYNAMIXEL
-torque off). A port that fails on write (unplugged) can only be abandoned: the
+torque off). A stop request is seen within ``STOP_CHECK_S`` (no sleep is
+longer) plus one tick's work, and the first ramp packet goes out at once; the
+ramp ends at rest, after ``max_ramp`` seconds of wall time, or on a second
+request. A port that fails on write (unplugged) can only be abandoned: the
 device-side timeout (Maestro serial timeout, DYNAMIXEL Bus Watchdog) is then
 what stops the servos.
 
-Telemetry per tick: lateness (wake time - deadline), CPG compute, write time.
+Telemetry per tick: lateness (wake time - deadline), CPG compute, write time;
+per run: achieved rate, overrun fraction, CPG lag, motion and ramp wall time,
+stop latency (request to first ramp packet). ``summary()`` is strict JSON:
+undefined values (percentiles of no samples) are None.
 """
 from __future__ import annotations
 
@@ -35,6 +55,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 
 from cpgjax import cycle as cyc
+from cpgjax.errors import InputError
 from cpgjax.hardware import bus as buses
 from cpgjax.hardware import calibration as calib
 from cpgjax.hardware import step as hstep
@@ -48,9 +69,32 @@ except ImportError:  # pragma: no cover
     pass
 
 
+# Highest --rate accepted. Servos cannot use more: hobby servos take one pulse
+# every 3-20 ms (the Maestro's pulse period), DYNAMIXEL X servos run their
+# position loop at about 1 kHz; and 0.5 ms is about the shortest tick a Python
+# loop on a stock (non-PREEMPT_RT) kernel keeps, its per-tick work being tens
+# of µs and its wake-up jitter up to ~100 µs. Above it, ticks would be skipped
+# anyway, so it is refused rather than degraded.
+MAX_RATE = 2000.0
+# Longest sleep between two looks at the stop request (and the CPG catch-up's
+# compute cap per tick): a signal takes effect within about this plus one tick.
+STOP_CHECK_S = 0.005
+CATCHUP_BUDGET_S = 0.005
+# Degraded: over this fraction of the tick slots skipped, or the CPG this
+# fraction of the motion time behind the wall clock. The warning waits for
+# WARN_AFTER_S of motion (a start-up stall is not a rate the host cannot hold).
+DEGRADED_SKIPPED = 0.10
+DEGRADED_LAG = 0.01
+WARN_AFTER_S = 1.0
+# DYNAMIXEL X default Return Delay Time (address 9 = 250 -> 500 µs): the servo
+# waits this long before answering, with the half-duplex line held.
+DXL_RETURN_DELAY_S = 500e-6
+BITS_PER_BYTE = 10  # 8N1: start bit, 8 data bits, stop bit
+
+
 class StreamConfig(NamedTuple):
     rate: float = 100.0  # Hz
-    duration: float | None = None  # s of CPG motion, None = until stopped
+    duration: float | None = None  # s of wall time in motion, None = until stopped
     speed: float = 1.0  # initial speed factor (omega multiplier)
     amplitude: float = 1.0  # initial amplitude factor (scale multiplier)
     tau: float = 0.5  # s, time constant of the speed/amplitude filter
@@ -59,7 +103,7 @@ class StreamConfig(NamedTuple):
     poll_period: float = 0.1  # s between health queries (0 = never)
     spin: float = 0.0003  # s busy-waited before each deadline (sleep granularity)
     rest_tolerance: float = 1e-3  # fraction of each joint range counted as "at rest"
-    max_ramp: float = 10.0  # s, the rest ramp gives up after this
+    max_ramp: float = 10.0  # s of wall time: the rest ramp gives up after this
     warmup_ticks: int = 0  # ticks whose telemetry is not recorded (caches, first writes)
     realtime: int = 0  # SCHED_FIFO priority for the loop (1..99; 0 = normal scheduling)
 
@@ -70,17 +114,23 @@ class Stop:
     def __init__(self):
         self.reason: str | None = None
         self.urgent = False  # a second request: skip the rest ramp
+        self.at: float | None = None  # time.monotonic() of the first request
 
     def request(self, reason: str):
         if self.reason is not None:
             self.urgent = True
         else:
+            self.at = time.monotonic()
             self.reason = reason
 
 
+def _pct(a, p):
+    return float(np.percentile(a, p)) if len(a) else None
+
+
 class Telemetry(NamedTuple):
-    ticks: int
-    overruns: int
+    ticks: int  # packets sent, motion and ramp
+    overruns: int  # tick slots skipped while moving (late wake-ups)
     packets: int  # target packets written
     bytes: int
     lateness_us: np.ndarray  # per recorded tick: wake time - deadline
@@ -89,18 +139,57 @@ class Telemetry(NamedTuple):
     work_us: np.ndarray  # wake to last write: everything the tick does
     backend: str
     realtime: bool = False  # the loop ran under SCHED_FIFO
+    rate: float | None = None  # requested ticks per second
+    motion_ticks: int = 0  # ticks sent before the stop (the others are the ramp)
+    motion_s: float = 0.0  # wall time from the first tick's deadline to the stop
+    ramp_s: float = 0.0  # wall time of the rest ramp
+    cpg_lag_s: float = 0.0  # CPG time dropped by the catch-up cap (behind the wall clock)
+    stop_latency_s: float | None = None  # stop request (signal handler) to the first ramp packet
+
+    @property
+    def slots(self) -> int:
+        return self.motion_ticks + self.overruns
+
+    @property
+    def overrun_fraction(self) -> float | None:
+        return self.overruns / self.slots if self.slots else None
+
+    @property
+    def achieved_rate(self) -> float | None:
+        """Motion ticks per second of motion; None for less than one tick period of motion."""
+        if self.motion_s <= 0 or (self.rate and self.motion_s < 1.0 / self.rate):
+            return None
+        return self.motion_ticks / self.motion_s
+
+    @property
+    def degraded(self) -> bool:
+        f = self.overrun_fraction
+        return bool((f is not None and f > DEGRADED_SKIPPED) or (self.motion_s > 0 and self.cpg_lag_s > DEGRADED_LAG * self.motion_s))
+
+    def warning(self) -> str:
+        """One line on what a degraded run did (see ``degraded``)."""
+        f, a = self.overrun_fraction or 0.0, self.achieved_rate
+        msg = (f"the host cannot hold {self.rate:g} Hz: {f:.0%} of the tick slots were skipped"
+               + (f" (about {a:.0f} Hz reached the servos)" if a is not None else ""))
+        if self.cpg_lag_s > 0:
+            msg += f"; the CPG fell {self.cpg_lag_s:.3g} s behind the wall clock"
+        return msg + "; lower --rate (or try --backend numpy, --realtime)"
 
     def summary(self) -> dict:
-        def pct(a, p):
-            return float(np.percentile(a, p)) if len(a) else float("nan")
+        """Strict-JSON-safe summary: no NaN or infinity (None where undefined)."""
+        def pcts(a):
+            return {"p50": _pct(a, 50), "p99": _pct(a, 99), "max": _pct(a, 100)}
 
+        f, a = self.overrun_fraction, self.achieved_rate
         return {
             "ticks": self.ticks, "overruns": self.overruns, "packets": self.packets, "bytes": self.bytes,
             "backend": self.backend, "realtime": self.realtime,
-            "lateness_us": {"p50": pct(self.lateness_us, 50), "p99": pct(self.lateness_us, 99), "max": pct(self.lateness_us, 100)},
-            "compute_us": {"p50": pct(self.compute_us, 50), "p99": pct(self.compute_us, 99), "max": pct(self.compute_us, 100)},
-            "write_us": {"p50": pct(self.write_us, 50), "p99": pct(self.write_us, 99), "max": pct(self.write_us, 100)},
-            "work_us": {"p50": pct(self.work_us, 50), "p99": pct(self.work_us, 99), "max": pct(self.work_us, 100)},
+            "rate_hz": self.rate, "motion_ticks": self.motion_ticks, "motion_s": round(self.motion_s, 6),
+            "achieved_hz": None if a is None else round(a, 3), "overrun_fraction": None if f is None else round(f, 6),
+            "cpg_lag_s": round(self.cpg_lag_s, 6), "degraded": self.degraded, "ramp_s": round(self.ramp_s, 6),
+            "stop_latency_ms": None if self.stop_latency_s is None else round(self.stop_latency_s * 1e3, 3),
+            "lateness_us": pcts(self.lateness_us), "compute_us": pcts(self.compute_us),
+            "write_us": pcts(self.write_us), "work_us": pcts(self.work_us),
         }
 
 
@@ -160,7 +249,11 @@ def _read_available(port) -> bytes:
     return port.read(n) if n else b""
 
 
-def transact(port, req: buses.Request, collector, timeout: float):
+class _Stopped(Exception):
+    """A stop was requested before the stream started moving."""
+
+
+def transact(port, req: buses.Request, collector, timeout: float, stop: Stop | None = None):
     """Write ``req`` and wait up to ``timeout`` for its answer (None if none is expected or in a dry run)."""
     try:
         port.write(req.data)
@@ -173,6 +266,8 @@ def transact(port, req: buses.Request, collector, timeout: float):
         r = collector.take(req.reply)
         if r is not None:
             return r
+        if stop is not None and stop.reason is not None:
+            raise _Stopped()
         if time.perf_counter() > end:
             raise Fault(f"no answer to {req.what} within {timeout:g} s")
         try:
@@ -185,27 +280,82 @@ def transact(port, req: buses.Request, collector, timeout: float):
             time.sleep(0.0005)
 
 
-def handshake(port, bus: buses.Bus, timeout: float):
-    """Run the bus's start sequence; returns the present outputs or None."""
+def handshake(port, bus: buses.Bus, timeout: float, stop: Stop | None = None):
+    """Run the bus's start sequence; returns the present outputs or None.
+    A stop request cuts it short (``_Stopped``) between and during requests."""
     collector = bus.collector()
     gen = bus.start()
     reply = None
     try:
         while True:
             req = gen.send(reply)
-            reply = transact(port, req, collector, timeout)
+            if stop is not None and stop.reason is not None:
+                raise _Stopped()
+            reply = transact(port, req, collector, timeout, stop)
     except StopIteration as e:
         return e.value
     except buses.DeviceFault as e:
         raise Fault(str(e)) from None
 
 
-def sleep_until(deadline: float, spin: float, clock=time.perf_counter):
-    remaining = deadline - clock()
-    if remaining > spin:
-        time.sleep(remaining - spin)
+def sleep_until(deadline: float, spin: float, clock=time.perf_counter, interrupt: Callable[[], bool] | None = None,
+                slice_s: float = STOP_CHECK_S) -> bool:
+    """Sleep, then busy-wait the last ``spin`` seconds, until ``deadline``.
+
+    With ``interrupt``, no sleep is longer than ``slice_s`` and ``interrupt()``
+    is asked before each: it returns True at once when it says so (else False
+    at the deadline).
+    """
+    while True:
+        if interrupt is not None and interrupt():
+            return True
+        remaining = deadline - clock()
+        if remaining <= spin:
+            break
+        time.sleep(min(remaining - spin, slice_s) if interrupt is not None else remaining - spin)
     while clock() < deadline:
         pass
+    return False
+
+
+def link_limit(cal: calib.Calibration, baud: float, poll: bool = True) -> tuple[float, int]:
+    """(most ticks per second, bytes of the busiest tick) a serial line at ``baud`` carries.
+
+    The busiest tick carries the target packet and a health query (``poll``).
+    On a DYNAMIXEL bus (half duplex) the query's answer shares the line and
+    comes after the servo's Return Delay Time, so all of it must fit before the
+    next tick's Sync Write; a Maestro answers on its own TX line. 10 bits per
+    byte (8N1).
+    """
+    bus = buses.make(cal)
+    t = calib.table(cal)
+    nbytes = len(bus.targets(calib.device_units(cal, calib.to_output(t, t.rest))))
+    extra_s = 0.0
+    if poll:
+        req = bus.poll(0)
+        nbytes += len(req.data)
+        if cal.kind == "dynamixel":
+            nbytes += buses.poll_reply_bytes(cal, req)
+            extra_s = DXL_RETURN_DELAY_S
+    return 1.0 / (nbytes * BITS_PER_BYTE / float(baud) + extra_s), nbytes
+
+
+def check_rate(cal: calib.Calibration, rate: float, baud: float | None = None, poll_period: float = 0.1) -> None:
+    """Refuse, in one line (InputError), a rate the streamer or the serial line cannot hold."""
+    if not (rate > 0 and math.isfinite(rate)):
+        raise InputError(f"--rate {rate!r} must be a positive finite number of ticks per second")
+    if rate > MAX_RATE:
+        raise InputError(f"--rate {rate:g} is above the {MAX_RATE:g} Hz limit: servos take a new position every "
+                         f"1-20 ms at best and a host loop cannot keep a shorter tick than 0.5 ms; use --rate {MAX_RATE:g} or less")
+    if baud:
+        limit, nbytes = link_limit(cal, baud, poll=poll_period > 0)
+        if rate > limit:
+            how = ("raise the baud (the servos' Baud Rate setting) or lower --rate" if cal.kind == "dynamixel" else
+                   "raise the baud (a Maestro on its USB command port ignores the baud, so a higher @BAUD costs nothing there) "
+                   "or lower --rate")
+            raise InputError(f"--rate {rate:g}: a tick puts {nbytes} bytes on the line"
+                             + (" (targets, health read, its reply and the servo's 500 µs return delay)" if cal.kind == "dynamixel" else "")
+                             + f"; {baud:g} baud carries at most {math.floor(limit):d} such ticks per second; {how}")
 
 
 def start_point(model) -> np.ndarray:
@@ -215,13 +365,16 @@ def start_point(model) -> np.ndarray:
 
 def run(model, cal: calib.Calibration, port, cfg: StreamConfig, *, stop: Stop | None = None,
         control: Callable[[], list] | None = None, stepper=None, on_tick: Callable | None = None,
-        clock=time.perf_counter) -> Result:
+        clock=time.perf_counter, warn: Callable[[str], None] | None = None) -> Result:
     """Stream ``model`` to the servos of ``cal`` through ``port`` (see module docstring).
 
     ``control()`` returns pending online changes, a list of ("speed"|"amplitude", value).
-    ``stepper`` overrides the host CPG step (tests); ``on_tick(k, q_cmd)`` observes each tick.
+    ``stepper`` overrides the host CPG step (tests); ``on_tick(k, q_cmd)`` observes each tick
+    (k: the tick slot, which skips the slots of late ticks). ``warn(line)`` is called once if
+    the host cannot hold the rate. A rate above ``MAX_RATE`` raises InputError before anything is sent.
     """
     stop = stop or Stop()
+    check_rate(cal, cfg.rate)
     t = calib.table(cal)
     calib.check_model(cal, model.dim)
     bus = buses.make(cal)
@@ -237,23 +390,38 @@ def run(model, cal: calib.Calibration, port, cfg: StreamConfig, *, stop: Stop | 
 
     lat, comp, wr, work = array("d"), array("d"), array("d"), array("d")
     ticks = overruns = packets = nbytes = 0
+    motion_ticks = 0
+    lag_steps = 0
+    motion_s = ramp_s = 0.0
+    ramp_at = None  # time.monotonic() of the first ramp packet
     q_cmd = t.rest.copy()
     reason, code, rested, released = None, 1, False, False
     port_ok = True
 
+    def telemetry(samples=True):
+        # samples=False: no views of the sample arrays (a view would stop the loop appending to them)
+        lag = lag_steps * T
+        arrays = (np.frombuffer(a) for a in (lat, comp, wr, work)) if samples else (np.zeros(0),) * 4
+        return Telemetry(ticks, overruns, packets, nbytes, *arrays, backend,
+                         prev_sched is not None, float(cfg.rate), motion_ticks, motion_s, ramp_s, lag,
+                         None if (ramp_at is None or stop.at is None or reason != stop.reason) else max(0.0, ramp_at - stop.at))
+
+    prev_sched = None
     gc.collect()
     try:
-        present = handshake(port, bus, cal.reply_timeout)
+        present = handshake(port, bus, cal.reply_timeout, stop)
         if present is not None:
             # Start from where the servos are, so the first ticks do not jump.
             q_cmd = calib.clamp(t, calib.from_output(t, present))
     except PortDead as e:
-        return Result(f"port failed during start: {e}", 1, False, False,
-                      Telemetry(0, 0, 0, 0, *(np.zeros(0),) * 4, backend), q_cmd)
+        reason = f"port failed during start: {e}"
+        return Result(reason, 1, False, False, telemetry(), q_cmd)
     except Fault as e:
-        released = _release(port, bus)
-        return Result(f"start failed: {e}", 1, False, released,
-                      Telemetry(0, 0, 0, 0, *(np.zeros(0),) * 4, backend), q_cmd)
+        reason = f"start failed: {e}"
+        return Result(reason, 1, False, _release(port, bus), telemetry(), q_cmd)
+    except _Stopped:
+        reason = stop.reason
+        return Result(reason, _signal_code(reason), False, _release(port, bus), telemetry(), q_cmd)
 
     q = start_point(model)
     speed = float(cfg.speed)
@@ -263,51 +431,71 @@ def run(model, cal: calib.Calibration, port, cfg: StreamConfig, *, stop: Stop | 
     outstanding = None  # (request, deadline) of the health query in flight
     poll_every = max(1, int(round(cfg.poll_period * cfg.rate))) if cfg.poll_period > 0 and not dry else 0
     polls = 0
-    n_run = None if cfg.duration is None else int(round(cfg.duration * cfg.rate))
+    n_run = None if cfg.duration is None else int(round(cfg.duration * cfg.rate))  # tick slots of wall time
     tol = cfg.rest_tolerance * np.abs(t.j_span)
     ramping = False
-    ramp_ticks = 0
-    max_ramp_ticks = int(cfg.max_ramp * cfg.rate)
+    warned = False
+    t_stop = None
+
+    def requested():
+        return stop.reason is not None
+
+    def urgent():
+        return stop.urgent
 
     gc_was = gc.isenabled()
     gc.disable()  # a collection pause in the loop is lateness; the loop allocates little
+    np_err = np.seterr(all="ignore")  # an overflowing CPG is caught (not finite -> Fault), not warned about
     prev_sched = _enter_realtime(cfg.realtime)
-    def advance(n, for_tick=0):
-        """Step the CPG n times (filters first); returns the last step's µs."""
+
+    def advance(n, for_tick=0, budget=None):
+        """Step the CPG up to n times (filters first), at most ``budget`` s of compute after the
+        first step; returns (the last step's µs, steps done)."""
         nonlocal q, speed, amp
         us = 0.0
+        start = clock()
+        done = 0
         for _ in range(n):
+            if budget is not None and done and clock() - start > budget:
+                break
             speed += (speed_target - speed) * alpha
             amp += (amp_target - amp) * alpha
             om, sc = np.float32(omega0 * speed), scale0 * np.float32(amp)
             c0 = clock()
             q = stepper(q, om, sc)
             us = (clock() - c0) * 1e6
+            done += 1
         if not np.all(np.isfinite(q)):
             raise Fault(f"CPG state is not finite at tick {for_tick} (q = {np.array2string(np.asarray(q), precision=3)}); "
                         "it was not sent")
-        return us
+        return us, done
 
     k = 0
+    t0 = None
     try:
         advance(1, 0)
         t0 = clock() + T
         while True:
             deadline = t0 + k * T
-            sleep_until(deadline, cfg.spin, clock)
+            cut = sleep_until(deadline, cfg.spin, clock, urgent if ramping else requested)
             now = clock()
+            if cut and ramping:
+                break  # a second stop request: the ramp is skipped
             late = now - deadline
-            missed = int(late // T) if late > T else 0
+            missed = int(late // T) if late >= T else 0
             if missed:
-                overruns += missed
                 k += missed
-            n_steps = 1 + missed
+                if not ramping:
+                    overruns += missed
+            # Command time since the last packet's slot: the slew bound's time step.
+            # (Negative lateness: a stop request woke this tick before its slot.)
+            dt_cmd = T * (1 + missed) if late >= 0 else T + late
 
             if not ramping:
                 # --- what may end the run
                 if stop.reason is not None:
                     reason = stop.reason
-                elif n_run is not None and ticks >= n_run:
+                elif n_run is not None and k >= n_run:
                     reason, code = "duration reached", 0
                 if reason is None and outstanding is not None:
                     try:
@@ -326,6 +514,8 @@ def run(model, cal: calib.Calibration, port, cfg: StreamConfig, *, stop: Stop | 
                         raise Fault(f"serial timeout: no answer to {outstanding[0].what} within {cal.reply_timeout:g} s")
                 if reason is not None:
                     ramping = True
+                    t_stop = now
+                    motion_s = now - t0
                 if control is not None and not ramping:
                     for name, value in control():
                         if name == "speed":
@@ -335,13 +525,15 @@ def run(model, cal: calib.Calibration, port, cfg: StreamConfig, *, stop: Stop | 
 
             if not ramping:
                 if missed:
-                    advance(missed)  # the ticks that were skipped still pass for the CPG
+                    # The skipped slots still pass for the CPG (wall-clock time), up to the compute cap.
+                    _, done = advance(missed, ticks, CATCHUP_BUDGET_S)
+                    lag_steps += missed - done
                 desired = q[t.joint].astype(np.float64)
             else:
                 desired = t.rest
 
             desired = calib.clamp(t, desired)
-            dmax = t.max_speed * (T * n_steps)
+            dmax = t.max_speed * dt_cmd
             q_cmd = q_cmd + np.clip(desired - q_cmd, -dmax, dmax)
             units = calib.device_units(cal, calib.to_output(t, q_cmd))
             pkt = bus.targets(units)
@@ -356,30 +548,44 @@ def run(model, cal: calib.Calibration, port, cfg: StreamConfig, *, stop: Stop | 
             except PORT_ERRORS as e:
                 raise PortDead(f"write failed ({e})") from None
             w1 = clock()
+            if ramping and ramp_at is None:
+                ramp_at = time.monotonic()
             packets += 1
             nbytes += len(pkt)
             if not ramping:
                 # The next tick's state is computed now, off the deadline's critical path.
-                c_us = advance(1, ticks + 1)
-            if ticks >= cfg.warmup_ticks and not ramping:
-                lat.append(late * 1e6)
-                comp.append(c_us)
-                wr.append((w1 - w0) * 1e6)
-                work.append((w1 - now) * 1e6)
+                c_us, _ = advance(1, ticks + 1)
+                if ticks >= cfg.warmup_ticks:
+                    lat.append(late * 1e6)
+                    comp.append(c_us)
+                    wr.append((w1 - w0) * 1e6)
+                    work.append((w1 - now) * 1e6)
             if on_tick is not None:
                 on_tick(k, q_cmd)
             ticks += 1
+            if cut:
+                t0 += late  # woken before its slot by a stop request: the ramp's slots count from now
             k += 1
             if ramping:
-                ramp_ticks += 1
                 if np.all(np.abs(q_cmd - t.rest) <= tol):
                     rested = True
                     break
-                if stop.urgent or ramp_ticks > max_ramp_ticks:
+                if stop.urgent or now - t_stop > cfg.max_ramp:
                     break
+            else:
+                motion_ticks += 1
+                if warn is not None and not warned and now - t0 >= WARN_AFTER_S:
+                    motion_s = now - t0
+                    so_far = telemetry(samples=False)
+                    if so_far.degraded:
+                        warned = True
+                        warn(so_far.warning())
+        ramp_s = clock() - t_stop
     except PortDead as e:
         port_ok = False
         reason, code = f"port failed: {e}; servos left to the device-side timeout", 1
+        if t_stop is None and t0 is not None:
+            motion_s = clock() - t0
     except (Fault, Exception, KeyboardInterrupt) as e:
         if isinstance(e, KeyboardInterrupt):
             reason, code = "interrupted", 130
@@ -387,7 +593,11 @@ def run(model, cal: calib.Calibration, port, cfg: StreamConfig, *, stop: Stop | 
             reason, code = str(e), 1
         else:
             reason, code = f"{type(e).__name__}: {e}", 1
+        r0 = clock()
+        if t_stop is None and t0 is not None:
+            motion_s = r0 - t0
         rested = _ramp(port, bus, cal, t, q_cmd, cfg, stop, clock)
+        ramp_s = clock() - r0
         if rested is None:
             port_ok = False
             reason += "; port failed while ramping to rest"
@@ -395,13 +605,15 @@ def run(model, cal: calib.Calibration, port, cfg: StreamConfig, *, stop: Stop | 
     finally:
         if gc_was:
             gc.enable()
+        np.seterr(**np_err)
         _leave_realtime(prev_sched)
     if stop.reason is not None and reason == stop.reason:
         code = _signal_code(reason)
     if port_ok:
         released = _release(port, bus)
-    tel = Telemetry(ticks, overruns, packets, nbytes, *(np.frombuffer(a) for a in (lat, comp, wr, work)), backend,
-                    prev_sched is not None)
+    tel = telemetry()
+    if warn is not None and not warned and tel.degraded:
+        warn(tel.warning())
     return Result(reason, code, rested, released, tel, q_cmd)
 
 
@@ -432,24 +644,35 @@ def _signal_code(reason: str) -> int:
 
 
 def _ramp(port, bus, cal, t, q_cmd, cfg, stop, clock):
-    """Slew-limited ramp to rest after a fault; True at rest, False if cut short, None if the port failed."""
+    """Slew-limited ramp to rest after a fault, on the wall clock (late ticks take the
+    steps of the slots they missed) and for at most ``cfg.max_ramp`` s; True at rest,
+    False if cut short, None if the port failed."""
     if stop.urgent:
         return False
     T = 1.0 / cfg.rate
     tol = cfg.rest_tolerance * np.abs(t.j_span)
-    t0 = clock() + T
-    for k in range(int(cfg.max_ramp * cfg.rate)):
-        sleep_until(t0 + k * T, cfg.spin, clock)
-        q_cmd = q_cmd + np.clip(t.rest - q_cmd, -t.max_speed * T, t.max_speed * T)
+    start = clock()
+    t0 = start + T
+    k = 0
+    while True:
+        deadline = t0 + k * T
+        if sleep_until(deadline, cfg.spin, clock, lambda: stop.urgent):
+            return False
+        now = clock()
+        late = now - deadline
+        missed = int(late // T) if late >= T else 0
+        k += missed
+        dmax = t.max_speed * T * (1 + missed)
+        q_cmd = q_cmd + np.clip(t.rest - q_cmd, -dmax, dmax)
         try:
             port.write(bus.targets(calib.device_units(cal, calib.to_output(t, q_cmd))))
         except PORT_ERRORS:
             return None
         if np.all(np.abs(q_cmd - t.rest) <= tol):
             return True
-        if stop.urgent:
+        if stop.urgent or now - start > cfg.max_ramp:
             return False
-    return False
+        k += 1
 
 
 def _release(port, bus) -> bool:
