@@ -74,9 +74,9 @@ def superellipse(phase, n: float = 100.0):
 
 
 def teardrop(phase, m: float = 3.0):
-    """x = cos t, y = sin t sin^m(t/2): a pointed tip at (1, 0) where the motion stops dead (zero speed)."""
+    """x = cos t, y = sin t |sin(t/2)|^m: a pointed tip at (1, 0) where the motion stops dead (zero speed)."""
     phase = np.asarray(phase, float)
-    return np.stack([np.cos(phase), np.sin(phase) * np.sin(phase / 2) ** m], -1)
+    return np.stack([np.cos(phase), np.sin(phase) * np.abs(np.sin(phase / 2)) ** m], -1)
 
 
 def heart_cusps(phase):
