@@ -23,7 +23,6 @@ def positive(name):
 
 PLOT_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg")
 MAX_SEED = 2**32 - 1  # JAX's PRNGKey takes 32 bits here: larger seeds would wrap onto smaller ones
-MAX_STEPS = 10**8  # rollout steps per start that one simulate call takes
 MAX_CHECK_GRID = 1024  # the report's 2-D grid: 1 M starts, seconds on a CPU; `cpgjax basin` sweeps more
 
 

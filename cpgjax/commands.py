@@ -7,8 +7,9 @@ import sys
 import numpy as np
 
 from cpgjax import files
-from cpgjax.cli_args import MAX_CHECK_GRID, MAX_STEPS, PLOT_SUFFIXES, add_base_option, dump_json, open_model, positive, seed_arg
+from cpgjax.cli_args import MAX_CHECK_GRID, PLOT_SUFFIXES, add_base_option, dump_json, open_model, positive, seed_arg
 from cpgjax.errors import InputError
+from cpgjax.simulate import simulate
 
 
 def cmd_fit(args) -> int:
@@ -60,34 +61,6 @@ def load_x0(path: str, dim: int) -> np.ndarray:
     return x0.astype(np.float32)
 
 
-def simulate(model, x0: np.ndarray, duration: float, dt: float, method: str = "rk4") -> np.ndarray:
-    """Rollouts [B, N+1, D] (demo units) with N = round(duration / dt), row 0 = x0."""
-    import jax
-    import jax.numpy as jnp
-
-    from cpgjax import cpg
-    from cpgjax.basin.reference import as_f32
-
-    if not dt >= model.period * 1e-6:
-        raise InputError(f"--dt {dt:g} s is under a millionth of the period ({model.period:.4g} s): the float32 CPG would not move; "
-                         f"use e.g. period/200 = {model.period / 200:.4g}")
-    steps = duration / dt
-    if not steps <= MAX_STEPS:
-        raise InputError(f"--duration {duration:g} / --dt {dt:g} is {steps:.3g} steps per start, over {MAX_STEPS:.0e}; "
-                         "simulate less or take a larger --dt")
-    n = int(round(steps))
-    if n < 1:
-        raise InputError(f"--duration {duration} is shorter than one step of --dt {dt}")
-    if x0.shape[0] * (n + 1) * x0.shape[1] * 4 > 4 << 30:
-        raise InputError(f"{x0.shape[0]} starts x {n + 1} steps would need over 4 GiB; use fewer starts or a larger --dt")
-    params = as_f32(model.params)
-    run = jax.jit(jax.vmap(lambda q: cpg.rollout(params, q, n, jnp.float32(dt), method)))
-    traj = np.asarray(run(jnp.asarray(x0)))
-    if not np.all(np.isfinite(traj)):
-        raise InputError(f"the rollout diverged (non-finite states) at dt = {dt}; use a smaller --dt (e.g. period/200 = {model.period / 200:.4g})")
-    return traj
-
-
 def cmd_simulate(args) -> int:
     files.check_output(args.out, "trajectory", inputs=(args.model, args.x0, args.base_file), suffixes=(".npy",))
     duration = positive("--duration")(args.duration)
@@ -134,10 +107,9 @@ def cmd_trust_base(args) -> int:
 
 def cmd_demo(args) -> int:
     from cpgjax.imitation import pipeline
-    from cpgjax.imitation.cli import check_out_dir
 
     out = args.out
-    check_out_dir(out, ())
+    files.check_out_dir(out, (), pipeline.OUTPUT_FILES)
     os.makedirs(out, exist_ok=True)
     summary = pipeline.demo(out, config=pipeline.default_config(limbs=args.limbs))
     print(pipeline.format_summary(summary))

@@ -66,6 +66,28 @@ def check_output(path: str | None, what: str, inputs: Iterable[str | None] = (),
     return target
 
 
+def check_out_dir(out: str, inputs: Iterable[str | None], outputs: Iterable[str], keep: str | None = None) -> None:
+    """An output folder (made later if missing) none of whose ``outputs`` (file names, or prefixes ending in '*')
+    is one of the ``inputs``: writing it would destroy that input. ``keep`` names an output that may be an input
+    (it is then left as it is)."""
+    if out is None or not str(out).strip():
+        raise InputError("--out is empty; give a folder for the outputs")
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise InputError(f"--out {out!r} is a file: give a folder for the outputs")
+    folder = resolve(out)
+    if not os.path.isdir(folder) and not os.path.isdir(os.path.dirname(folder)):
+        raise InputError(f"--out {out!r}: folder {os.path.dirname(folder)!r} does not exist")
+    names = tuple(outputs)
+    for src in inputs:
+        if not src or not os.path.exists(src):
+            continue
+        target = resolve(src)
+        base = os.path.basename(target)
+        hit = any(base == n or (n.endswith("*") and base.startswith(n[:-1])) for n in names)
+        if os.path.dirname(target) == folder and hit and base != keep:
+            raise InputError(f"--out {out!r} would overwrite the input {src!r} (an output has that name); choose another folder")
+
+
 @contextlib.contextmanager
 def atomic_path(path: str) -> Iterator[str]:
     """Yield a temporary path (same folder and ending as the target); on success rename it over the target.

@@ -12,6 +12,7 @@ import numpy as np  # noqa: E402
 
 from cpgjax import cycle as cyc  # noqa: E402
 from cpgjax import files  # noqa: E402
+from cpgjax.simulate import simulate  # noqa: E402
 
 
 def savefig(fig, path: str, dpi: int = 110) -> None:
@@ -49,7 +50,6 @@ def save_model_figure(model, path: str) -> None:
 
     from cpgjax import basin
     from cpgjax.basin import plots as basin_plots
-    from cpgjax.commands import simulate
 
     if model.dim == 2:
         fig, ax = plt.subplots(figsize=(6.5, 6))

@@ -6,7 +6,7 @@ import pytest
 
 from cpgjax import basin
 from cpgjax import cycle as cyc
-from cpgjax.basin import engine, kernels
+from cpgjax.basin import backends, engine, fused, kernels
 from cpgjax.basin import reference as ref_mod
 from cpgjax.basin.testing import circle_model
 
@@ -43,7 +43,7 @@ def test_auto_backend_and_custom_field(monkeypatch):
     # cannot run, small sweeps are compile-bound: the reference there, the fused XLA loop above.
     fast = "native" if jax.devices()[0].platform == "cpu" else "pallas"
     assert basin.sweep(m, s, duration=0.05).backend == fast
-    monkeypatch.setattr(fused, "pick", lambda backend, method: "xla")  # as where neither kernel runs
+    monkeypatch.setattr(backends, "pick", lambda backend, method: "xla")  # as where neither kernel runs
     assert basin.sweep(m, s, duration=0.05).backend == "reference"
     big = basin.box_starts(m, engine.COMPILE_BOUND + 1, key=0)
     assert basin.sweep(m, big, duration=0.05).backend == "xla"
@@ -210,6 +210,6 @@ def test_kernel_falls_back_where_its_weights_overflow_shared_memory(monkeypatch)
     assert kernels.supports(ref_mod.as_f32(narrow.params), {"precision": "tf32x3"})
     assert kernels.supports(ref_mod.as_f32(wide.params), {"precision": "f16x3"})  # fp16 halves: 128 KiB
     assert kernels.supports(ref_mod.as_f32(wide.params))  # ... the default
-    monkeypatch.setattr(fused, "pick", lambda backend, method: "pallas")  # as on a GPU
+    monkeypatch.setattr(backends, "pick", lambda backend, method: "pallas")  # as on a GPU
     assert engine._setup(wide, 64, options={"precision": "tf32x3"}).backend == "xla"
     assert engine._setup(narrow, 64, options={"precision": "tf32x3"}).backend == "pallas"

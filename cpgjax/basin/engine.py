@@ -27,6 +27,7 @@ from jax.sharding import Mesh, PartitionSpec as P
 
 from cpgjax import cpg
 from cpgjax import cycle as cyc
+from cpgjax.basin import backends, fused, kernels, native
 from cpgjax.basin import reference as ref_mod
 from cpgjax.basin.reference import Polyline, as_f32, integrate
 from cpgjax.errors import InputError
@@ -83,17 +84,13 @@ def _one_start(field, method, plan: Plan):
 @functools.lru_cache(maxsize=32)
 def _runner(backend: str, field, method: str, plan: Plan, devices: tuple, options: tuple = ()):
     """jit(params, poly, tol, dt, q0 [B, D]) -> (q [B, D], far [B], dist [B], phase [B])."""
-    from cpgjax.basin import fused
-
     if backend == "reference":
         local = jax.vmap(_one_start(field, method, plan), in_axes=(None, None, None, None, 0))
     else:
         opts = dict(options)
         if backend == "native":  # each CPU device's call gets its share of the host's cores
-            from cpgjax.basin import native
-
             opts["threads"] = max(1, native.host_cores() // len(devices))
-        local = fused.chunk_fn(backend, method, plan, **opts)
+        local = backends.chunk_fn(backend, method, plan, **opts)
     # The fused CPU loop is elementwise-heavy: let XLA use the host's full vector width.
     copts = fused.compiler_options(devices[0].platform) if backend == "xla" else None
     if len(devices) == 1:
@@ -110,8 +107,6 @@ def _is_cpg_field(field) -> bool:
 
 def resolve_backend(backend: str, field, method: str) -> str:
     """'auto' -> the fused rollout when it applies (the MLP CPG field), else the reference."""
-    from cpgjax.basin import fused
-
     if backend not in ("auto", "reference", "fused", "native", "pallas", "xla"):
         raise InputError(f"unknown sweep backend {backend!r}; use auto, reference, fused, native, xla or pallas")
     if backend == "reference":
@@ -120,7 +115,7 @@ def resolve_backend(backend: str, field, method: str) -> str:
         if backend == "auto":
             return "reference"
         raise InputError(f"backend {backend!r} only runs the MLP CPG field; use backend='reference' for a custom field")
-    return fused.pick(backend, method)
+    return backends.pick(backend, method)
 
 
 SMALL_SWEEP = 4096  # starts up to which a sweep is compile-bound: the fused CPU loop is not
@@ -171,8 +166,6 @@ def _setup(model, n, *, duration=None, dt=None, tol=0.01, method="euler", chunk=
     tol_abs = float(tol) * cyc.size(model.cycle)
     opts = dict(options or {})
     if be == "native":
-        from cpgjax.basin import native
-
         if not native.available():
             if backend == "native":
                 raise InputError(f"the native sweep kernel is not available: {native.unavailable_reason()}; "
@@ -190,8 +183,6 @@ def _setup(model, n, *, duration=None, dt=None, tol=0.01, method="euler", chunk=
     if backend == "auto" and be == "xla" and n <= COMPILE_BOUND and not options:
         be = "reference"  # as fast to run at this size, and its loop compiles ~1 s sooner
     if be == "pallas" and backend in ("auto", "fused"):
-        from cpgjax.basin import kernels
-
         if not kernels.supports(prm, opts):  # e.g. width-128 weights overflow shared memory at tf32x3
             be, opts = "xla", {k: v for k, v in opts.items() if k in ("tile", "unroll")}
     if be == "xla" and "unroll" not in opts and n <= SMALL_SWEEP:

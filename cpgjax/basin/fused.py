@@ -164,7 +164,7 @@ def _xla_tile(fw, base, poly, tol, q0, method, plan, act, unroll):
     return jnp.stack(qs, axis=1), far
 
 
-def _finish(poly, q, far):
+def finish(poly, q, far):
     d, ph = jax.vmap(ref_mod.nearest, in_axes=(None, 0))(poly, q)
     return q, far, d, ph
 
@@ -189,7 +189,7 @@ def xla_chunk(method: str, plan, tile: int = TILE, tanh: str = "rational", unrol
         qp = jnp.concatenate([q0, jnp.broadcast_to(q0[-1:], (pad, d))]) if pad else q0
         q, far = jax.lax.map(lambda blk: _xla_tile(fw, params.base, poly, tol, blk, method, plan, act, unroll),
                              qp.reshape(-1, t, d))
-        return _finish(poly, q.reshape(-1, d)[:b], far.reshape(-1)[:b])
+        return finish(poly, q.reshape(-1, d)[:b], far.reshape(-1)[:b])
 
     return run
 
@@ -212,42 +212,3 @@ def compiler_options(platform: str):
     if platform == "cpu" and _host_has_avx512():
         return {"xla_cpu_prefer_vector_width": 512}
     return None
-
-
-def pallas_available() -> bool:
-    try:
-        from jax.experimental import pallas  # noqa: F401
-    except Exception:  # pragma: no cover - depends on the install
-        return False
-    return True
-
-
-def pick(backend: str, method: str) -> str:
-    """'auto'/'fused' -> 'pallas' on GPU, 'native' on CPU (the engine falls back to 'xla'
-    where that kernel cannot run); explicit names pass through."""
-    if backend in ("xla", "pallas", "native"):
-        return backend
-    platform = jax.devices()[0].platform
-    if platform == "gpu":
-        return "pallas" if pallas_available() else "xla"
-    return "native" if platform == "cpu" else "xla"
-
-
-def chunk_fn(backend: str, method: str, plan, **options):
-    if backend == "xla":
-        return xla_chunk(method, plan, **options)
-    if backend == "native":
-        from cpgjax.basin import native
-
-        return native.chunk_fn(method, plan, **options)
-    if backend == "pallas":
-        from cpgjax.basin import kernels
-
-        inner = kernels.chunk_fn(method, plan, **options)
-
-        def run(params, poly, tol, dt, q0):
-            q, far = inner(params, poly, tol, dt, q0)
-            return _finish(poly, q, far)
-
-        return run
-    raise ValueError(f"unknown fused backend {backend!r}")

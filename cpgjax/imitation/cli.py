@@ -98,32 +98,10 @@ def cmd_mentor(args) -> int:
     return 0
 
 
-def check_out_dir(out: str, inputs) -> None:
-    """--out is a folder (made if missing) whose outputs never overwrite an input (a mentor.mp4 already there is kept)."""
-    if not str(out).strip():
-        raise InputError("--out is empty; give a folder for the outputs")
-    if os.path.exists(out) and not os.path.isdir(out):
-        raise InputError(f"--out {out!r} is a file: give a folder for the outputs")
-    parent = os.path.dirname(files.resolve(out))
-    if not os.path.isdir(out) and not os.path.isdir(parent):
-        raise InputError(f"--out {out!r}: folder {parent!r} does not exist")
-    for src in inputs:
-        if not src or not os.path.exists(src):
-            continue
-        target = files.resolve(src)
-        if os.path.dirname(target) == files.resolve(out) and os.path.basename(target) != "mentor.mp4" and (
-                os.path.basename(target) in OUTPUT_FILES or os.path.basename(target).startswith("inverse")):
-            raise InputError(f"--out {out!r} would overwrite the input {src!r} (an output has that name); choose another folder")
-
-
-# What `cpgjax imitate` / `cpgjax demo` write into --out.
-OUTPUT_FILES = ("mentor.mp4", "imitator.mp4", "side_by_side.mp4", "fig8.png", "babbling.png", "cpg.npz", "report.json", "report.md")
-
-
 def cmd_imitate(args) -> int:
     from cpgjax.imitation import pipeline
 
-    check_out_dir(args.out, (args.video, args.puppet))
+    files.check_out_dir(args.out, (args.video, args.puppet), pipeline.OUTPUT_FILES, keep="mentor.mp4")
     s = pipeline.imitate(args.video, pipeline_config(args), args.out)
     print(json.dumps(s, indent=2, default=float) if args.json else pipeline.format_summary(s))
     return 0

@@ -614,6 +614,11 @@ def _babbling_summary(run: ArmRun, config: PipelineConfig) -> dict:
             "reprojection_max_pct": float(100 * e.max() / bab.path_size(run.log.path))}
 
 
+# What `cpgjax imitate` / `cpgjax demo` write into their output folder (inverse*.npz: one inverse model per limb).
+OUTPUT_FILES = ("mentor.mp4", "imitator.mp4", "side_by_side.mp4", "fig8.png", "babbling.png", "cpg.npz", "report.json",
+                "report.md", "inverse*")
+
+
 def inverse_file(k: int, name: str) -> str:
     """The first limb's inverse model is ``inverse.npz``, the others' ``inverse_<limb>.npz``."""
     return "inverse.npz" if k == 0 else f"inverse_{name}.npz"

@@ -189,6 +189,6 @@ def chunk_fn(method: str, plan, threads: int = 1):
         q, far = call(flat_pack, q0.astype(jnp.float32), method=np.int64(METHODS[method]),
                       n_ckpt=np.int64(plan.n_ckpt), every=np.int64(plan.every), threads=np.int64(threads),
                       **{k: np.int64(v) for k, v in attrs.items()})
-        return fused._finish(poly, q, far)
+        return fused.finish(poly, q, far)
 
     return run
