@@ -85,8 +85,8 @@ def test_rate_above_the_limit_is_refused_before_any_port(files, rate, monkeypatc
 
 
 @pytest.mark.parametrize("device, rate, limit", [
-    ("maestro:/dev/ttyACM0", 1500, 1440),  # 7-byte Set Multiple Targets + 1-byte Get Errors at 115200 baud
-    ("dynamixel:/dev/ttyUSB0@57600", 100, 71),  # half duplex: Sync Write + health read + reply + 500 µs
+    ("maestro:/dev/ttyACM0", 1700, 1644),  # 7-byte Set Multiple Targets a tick + 1-byte Get Errors per 0.1 s at 115200 baud
+    ("dynamixel:/dev/ttyUSB0@57600", 250, 240),  # the 24-byte Sync Write alone: ticks wait for health replies (test_hardware_halfduplex)
 ])
 def test_rate_above_what_the_baud_carries_is_refused(files, device, rate, limit, monkeypatch, capsys):
     monkeypatch.setattr(hcli, "open_port", lambda *a, **k: pytest.fail("a port was opened"))

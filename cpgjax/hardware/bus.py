@@ -11,7 +11,10 @@ A ``Bus`` is a NamedTuple of pure functions over a ``Calibration``:
 - ``poll(i) -> Request``: the i-th health query, answered asynchronously;
   ``check(request, reply) -> str | None`` turns the answer into a fault;
 - ``release() -> [bytes]``: Maestro target 0 (no pulses), DYNAMIXEL torque off;
-- ``collector()``: a fresh incremental decoder of replies.
+- ``collector()``: a fresh incremental decoder of replies;
+- ``half_duplex``: the replies share the host's line (DYNAMIXEL TTL/RS-485),
+  so nothing may be written while one is due (``streamer.py`` waits for it);
+  a Maestro answers on its own TX line.
 
 The streamer owns the port and the clock and runs these (``streamer.py``).
 """
@@ -44,6 +47,7 @@ class Bus(NamedTuple):
     check: Callable  # (Request, reply) -> fault text or None
     release: Callable  # () -> list of bytes
     collector: Callable  # () -> object with feed(bytes) -> list of replies
+    half_duplex: bool = False  # replies share the line the host writes on
 
 
 class _FixedCollector:
@@ -200,7 +204,7 @@ def dynamixel(cal: Calibration) -> Bus:
             pk.append(dxl.bus_watchdog(ids, 0))
         return pk
 
-    return Bus("dynamixel", targets, start, poll, check, release, _DxlCollector)
+    return Bus("dynamixel", targets, start, poll, check, release, _DxlCollector, half_duplex=True)
 
 
 def make(cal: Calibration) -> Bus:

@@ -17,7 +17,9 @@ the error register (cleared by Get Errors; any error sends servos to home =
 off), the CRC-7 mode and the *serial timeout* device setting.
 ``DynamixelEmulator`` models a bus of X-series servos (XM430-W350 control
 table subset): access rules, the EEPROM lock while torque is on, Status Return
-Level, position limits, Sync Write/Read, and the Bus Watchdog.
+Level, position limits, Sync Write/Read, and the Bus Watchdog; with ``baud``
+also the half-duplex line's timing (answers arrive when a real line would
+carry them; host bytes during an answer are counted as collisions).
 
 Run ``python -m cpgjax.hardware.emulator maestro|dynamixel`` to get one on
 the command line: it prints the port path and, on exit, its final state.
@@ -51,6 +53,7 @@ class PtyDevice(threading.Thread):
         self._unplugged = threading.Event()
         self.bytes_in = 0
         self.bytes_out = 0
+        self._pending: list[list] = []  # [due (time.monotonic()), bytes]: replies held until the line would have carried them
 
     # device behaviour -------------------------------------------------
     def handle(self, chunk: bytes, now: float) -> bytes:  # pragma: no cover - abstract
@@ -69,8 +72,11 @@ class PtyDevice(threading.Thread):
                     self.timers(time.monotonic())
                 time.sleep(0.002)
                 continue
+            wait = 0.002
+            if self._pending:
+                wait = min(wait, max(0.0, self._pending[0][0] - time.monotonic()))
             try:
-                r, _, _ = select.select([self._master], [], [], 0.002)
+                r, _, _ = select.select([self._master], [], [], wait)
             except (OSError, ValueError):
                 r = []
             now = time.monotonic()
@@ -90,7 +96,18 @@ class PtyDevice(threading.Thread):
                         except OSError:
                             pass
             with self.lock:
+                self._send_due(time.monotonic())
                 self.timers(now)
+
+    def _send_due(self, now: float) -> None:
+        while self._pending and self._pending[0][0] <= now:
+            _, data = self._pending.pop(0)
+            if not self.silent and self.connected:
+                try:
+                    os.write(self._master, data)
+                    self.bytes_out += len(data)
+                except OSError:
+                    pass
 
     def go_silent(self):
         self.silent = True
@@ -359,8 +376,26 @@ class XServo:
 
 
 class DynamixelEmulator(PtyDevice):
-    def __init__(self, ids=(1, 2), *, positions=None, max_counts_per_s: float = 20000.0):
+    """A bus of X-series servos. With ``baud``, the half-duplex line is modelled:
+    the host's bytes take 10 bits each at ``baud`` (queued behind its earlier
+    bytes), a servo answers ``return_delay`` after the instruction ends and its
+    status packet reaches the host only when its last byte would have (so the
+    host sees the line free exactly when it is). Host bytes on the line while a
+    servo is answering are a *collision*: counted (``collisions``, and
+    "collision" in ``bad_packets``), the instruction is lost and the answer
+    arrives corrupted (a CRC error), as on a real bus. ``line`` records every
+    (who, start, end, what) interval: "host" chunks and "servo" answers."""
+
+    def __init__(self, ids=(1, 2), *, positions=None, max_counts_per_s: float = 20000.0, baud: float | None = None,
+                 return_delay: float = 500e-6):
         super().__init__()
+        self.baud = baud
+        self.return_delay = float(return_delay)
+        self.collisions = 0
+        self.line: list[tuple[str, float, float, str]] = []
+        self._host_end = 0.0  # when the host's bytes read so far have left the line (modelled)
+        self._answers: list[list] = []  # [start, end, pending entry, garbled] of servo answers on the line
+        self._garbled = False  # the packet being received had bytes on the line during an answer
         positions = positions or [2048] * len(ids)
         self.servos = {i: XServo(i, p) for i, p in zip(ids, positions)}
         self.reader = dxl.PacketReader()
@@ -370,23 +405,66 @@ class DynamixelEmulator(PtyDevice):
         self.bad_packets: list[str] = []  # "crc" / "length" / "instruction"
         self.writes: list[tuple[int, int, bytes]] = []  # (id, address, data) of every write applied, in order
         self.sync_write_times: list[float] = []  # time.monotonic() each Goal Position Sync Write was read
+        self.instruction_log: list[tuple[float, int, int]] = []  # (time read, instruction, ID) of each valid instruction
         self._last = time.monotonic()
 
     def handle(self, chunk, now):
-        out = bytearray()
-        for p in self.reader.feed(chunk):
-            if isinstance(p, dxl.BadPacket):
-                self.bad_packets.append(p.reason)
-                target = p.raw[4] if len(p.raw) > 4 else None
-                s = self.servos.get(target)
-                if p.reason == "crc" and s is not None and s.t[68] >= 1:
-                    out += dxl.status(s.id, dxl.ERR_CRC | s.alert())
-                continue
-            if p.instruction == dxl.STATUS:
-                continue  # another servo's answer on the shared bus
-            self.instructions += 1
-            out += self._execute(p, now)
-        return bytes(out)
+        if self.baud is None:
+            out = bytearray()
+            for p in self.reader.feed(chunk):
+                out += self._packet(p, now)
+            return bytes(out)
+        # The line model: byte i of the chunk is on the line over [start + i b, start + (i + 1) b].
+        byte_s = 10.0 / self.baud
+        start = max(now, self._host_end)
+        self._host_end = start + len(chunk) * byte_s
+        self._answers = [a for a in self._answers if a[1] > now - 1.0]
+        if len(self.line) > 100000:
+            del self.line[:50000]  # a long session on the command line: keep the recent past
+        self.line.append(("host", start, self._host_end, chunk[:8].hex()))
+        answer_end = max((a[1] for a in self._answers), default=0.0)  # answers are queued one after another
+        for i, byte in enumerate(chunk):
+            b0, b1 = start + i * byte_s, start + (i + 1) * byte_s
+            hit = [a for a in self._answers if b0 < a[1] and b1 > a[0]]
+            if hit:
+                self._garbled = True
+                for a in hit:  # the answer on the line is garbled: the host gets a CRC failure
+                    if not a[3]:
+                        a[3] = True
+                        self.collisions += 1
+                        data = bytearray(a[2][1])
+                        data[-1] ^= 0xFF
+                        a[2][1] = bytes(data)
+            for p in self.reader.feed(bytes((byte,))):
+                if self._garbled:
+                    self._garbled = False
+                    self.bad_packets.append("collision")  # lost on the line, not executed
+                    continue
+                reply = self._packet(p, now)
+                if reply:
+                    t = max(b1 + self.return_delay, answer_end)
+                    answer_end = t + len(reply) * byte_s
+                    entry = [answer_end, reply]
+                    self._pending.append(entry)
+                    self._pending.sort(key=lambda e: e[0])
+                    self._answers.append([t, answer_end, entry, False])
+                    self.line.append(("servo", t, answer_end, reply[:8].hex()))
+        return b""
+
+    def _packet(self, p, now) -> bytes:
+        """One decoded packet: its status answer (or b"")."""
+        if isinstance(p, dxl.BadPacket):
+            self.bad_packets.append(p.reason)
+            target = p.raw[4] if len(p.raw) > 4 else None
+            s = self.servos.get(target)
+            if p.reason == "crc" and s is not None and s.t[68] >= 1:
+                return dxl.status(s.id, dxl.ERR_CRC | s.alert())
+            return b""
+        if p.instruction == dxl.STATUS:
+            return b""  # another servo's answer on the shared bus
+        self.instructions += 1
+        self.instruction_log.append((now, p.instruction, p.id))
+        return self._execute(p, now)
 
     def _reply(self, s: XServo, instruction: int, error: int, params: bytes = b"") -> bytes:
         level = s.t[68]
@@ -471,7 +549,7 @@ class DynamixelEmulator(PtyDevice):
                     "watchdog": {i: s.get(98, 1, True) for i, s in self.servos.items()},
                     "watchdog_fired": {i: s.watchdog_fired_at is not None for i, s in self.servos.items()},
                     "instructions": self.instructions, "sync_writes": self.sync_writes,
-                    "bad_packets": list(self.bad_packets)}
+                    "bad_packets": list(self.bad_packets), "collisions": self.collisions}
 
 
 def main(argv=None) -> int:
@@ -484,11 +562,13 @@ def main(argv=None) -> int:
     ap.add_argument("--model", default="mini", choices=("mini", "micro"))
     ap.add_argument("--crc", action="store_true")
     ap.add_argument("--serial-timeout", type=float, default=0.0, help="Maestro serial timeout device setting (s)")
+    ap.add_argument("--baud", type=float, default=None,
+                    help="DYNAMIXEL: model the half-duplex line at this baud (answers take their line time; collisions are counted)")
     args = ap.parse_args(argv)
     if args.kind == "maestro":
         dev = MaestroEmulator(model=args.model, crc=args.crc, serial_timeout=args.serial_timeout)
     else:
-        dev = DynamixelEmulator([int(x) for x in args.ids.split(",")])
+        dev = DynamixelEmulator([int(x) for x in args.ids.split(",")], baud=args.baud)
     done = threading.Event()
     signal.signal(signal.SIGINT, lambda *a: done.set())
     signal.signal(signal.SIGTERM, lambda *a: done.set())

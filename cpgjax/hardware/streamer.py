@@ -19,12 +19,21 @@ timing errors do not accumulate), then
    value toward it by at most max_speed * (time since the last packet): the
    slew limit;
 4. converts through the calibration and writes one packet for all servos;
-5. every ``poll_period`` sends a health query and checks earlier answers; no
-   answer within ``reply_timeout`` is a serial timeout.
+5. every ``poll_period`` sends a health query after the targets and checks
+   earlier answers; no answer within ``reply_timeout`` is a serial timeout.
+   On a half-duplex bus (DYNAMIXEL) the answer shares the line, so a tick
+   whose deadline comes while it is still due does not write: it waits for
+   the answer (or its deadline) and writes its target as soon as the line is
+   free (``line_waits``); tick slots the wait outlasts get no packet
+   (``line_skips``, not overruns: the CPG still runs them). The same wait
+   comes before the first ramp packet and before the release, so no packet
+   ever goes out while a servo is answering.
 
 ``duration`` is wall time: the stream stops at the first tick at or after
 t0 + duration, however many ticks ran. Rates above ``MAX_RATE`` are refused
-(``check_rate``, which the CLI also runs against the serial line's baud); a
+(``check_rate``, which the CLI also runs against the serial line's baud: the
+target packet must fit in a tick, and on a DYNAMIXEL bus one health exchange
+may hold back at most ``MAX_HELD_FRACTION`` of a poll period's ticks); a
 rate the host cannot hold is *degraded*: a one-line ``warn`` once it is seen
 (after ``WARN_AFTER_S`` of motion, or at the end), and the telemetry says so.
 
@@ -32,7 +41,8 @@ Stopping (duration reached, a signal, an exception, a device fault, a serial
 timeout) ramps the commands to the rest pose under the same slew limit while
 the port still works, then releases the servos (Maestro target 0, DYNAMIXEL
 torque off). A stop request is seen within ``STOP_CHECK_S`` (no sleep is
-longer) plus one tick's work, and the first ramp packet goes out at once; the
+longer) plus one tick's work, and the first ramp packet goes out at once (on a
+DYNAMIXEL bus, once a health answer then due is in: its line time); the
 ramp ends at rest, after ``max_ramp`` seconds of wall time, or on a second
 request. A port that fails on write (unplugged) can only be abandoned: the
 device-side timeout (Maestro serial timeout, DYNAMIXEL Bus Watchdog) is then
@@ -40,7 +50,8 @@ what stops the servos.
 
 Telemetry per tick: lateness (wake time - deadline), CPG compute, write time;
 per run: achieved rate, overrun fraction, CPG lag, motion and ramp wall time,
-stop latency (request to first ramp packet). ``summary()`` is strict JSON:
+stop latency (request to first ramp packet), health queries and answers, line
+waits and skips (and each wait's length). ``summary()`` is strict JSON:
 undefined values (percentiles of no samples) are None.
 """
 from __future__ import annotations
@@ -89,6 +100,8 @@ WARN_AFTER_S = 1.0
 # DYNAMIXEL X default Return Delay Time (address 9 = 250 -> 500 µs): the servo
 # waits this long before answering, with the half-duplex line held.
 DXL_RETURN_DELAY_S = 500e-6
+# While a tick waits for a health reply on the half-duplex line, the port is read this often.
+LINE_POLL_S = 0.0002
 BITS_PER_BYTE = 10  # 8N1: start bit, 8 data bits, stop bit
 
 
@@ -145,10 +158,16 @@ class Telemetry(NamedTuple):
     ramp_s: float = 0.0  # wall time of the rest ramp
     cpg_lag_s: float = 0.0  # CPG time dropped by the catch-up cap (behind the wall clock)
     stop_latency_s: float | None = None  # stop request (signal handler) to the first ramp packet
+    polls: int = 0  # health queries sent
+    replies: int = 0  # health answers received and checked
+    line_waits: int = 0  # ticks whose target waited for a health reply on the half-duplex line (sent once it was in)
+    line_skips: int = 0  # tick slots with no target because a health reply held the line through them
+    line_wait_us: np.ndarray | None = None  # per waiting tick: its deadline (or wake-up) to the reply being in
 
     @property
     def slots(self) -> int:
-        return self.motion_ticks + self.overruns
+        """Tick slots of the motion: sent, skipped by a late host (overruns) or held by the line (line_skips)."""
+        return self.motion_ticks + self.overruns + self.line_skips
 
     @property
     def overrun_fraction(self) -> float | None:
@@ -190,6 +209,8 @@ class Telemetry(NamedTuple):
             "stop_latency_ms": None if self.stop_latency_s is None else round(self.stop_latency_s * 1e3, 3),
             "lateness_us": pcts(self.lateness_us), "compute_us": pcts(self.compute_us),
             "write_us": pcts(self.write_us), "work_us": pcts(self.work_us),
+            "polls": self.polls, "replies": self.replies, "line_waits": self.line_waits, "line_skips": self.line_skips,
+            "line_wait_us": pcts(self.line_wait_us if self.line_wait_us is not None else np.zeros(0)),
         }
 
 
@@ -318,44 +339,119 @@ def sleep_until(deadline: float, spin: float, clock=time.perf_counter, interrupt
     return False
 
 
-def link_limit(cal: calib.Calibration, baud: float, poll: bool = True) -> tuple[float, int]:
-    """(most ticks per second, bytes of the busiest tick) a serial line at ``baud`` carries.
+class LineTimes(NamedTuple):
+    """What the stream puts on a serial line at one baud (10 bits per byte, 8N1)."""
+    target_bytes: int  # one tick's target packet (every tick carries one)
+    target_s: float
+    query_bytes: int  # the health query (every poll period)
+    reply_bytes: int  # its answer
+    exchange_s: float  # line time of one health exchange: the query and, half duplex, the return delay and the reply
+    half_duplex: bool  # the answer shares the host's line (DYNAMIXEL): no target may go out while it is due
 
-    The busiest tick carries the target packet and a health query (``poll``).
-    On a DYNAMIXEL bus (half duplex) the query's answer shares the line and
-    comes after the servo's Return Delay Time, so all of it must fit before the
-    next tick's Sync Write; a Maestro answers on its own TX line. 10 bits per
-    byte (8N1).
-    """
+
+def line_times(cal: calib.Calibration, baud: float) -> LineTimes:
     bus = buses.make(cal)
     t = calib.table(cal)
-    nbytes = len(bus.targets(calib.device_units(cal, calib.to_output(t, t.rest))))
-    extra_s = 0.0
-    if poll:
-        req = bus.poll(0)
-        nbytes += len(req.data)
-        if cal.kind == "dynamixel":
-            nbytes += buses.poll_reply_bytes(cal, req)
-            extra_s = DXL_RETURN_DELAY_S
-    return 1.0 / (nbytes * BITS_PER_BYTE / float(baud) + extra_s), nbytes
+    byte_s = BITS_PER_BYTE / float(baud)
+    target = len(bus.targets(calib.device_units(cal, calib.to_output(t, t.rest))))
+    req = bus.poll(0)
+    reply = buses.poll_reply_bytes(cal, req)
+    if bus.half_duplex:
+        exchange = (len(req.data) + reply) * byte_s + (DXL_RETURN_DELAY_S if reply else 0.0)
+    else:
+        exchange = len(req.data) * byte_s  # the answer comes back on the device's own TX line
+    return LineTimes(target, target * byte_s, len(req.data), reply, exchange, bus.half_duplex)
+
+
+def poll_slots(rate: float, poll_period: float) -> int:
+    """Tick slots between two health queries (0: no queries)."""
+    return max(1, int(round(poll_period * rate))) if poll_period > 0 else 0
+
+
+def held_ticks(lt: LineTimes, rate: float) -> int:
+    """Tick slots after a polling tick whose target waits for the health reply (half duplex; 0 otherwise).
+
+    The polling tick writes its target then the query; the servo answers after its
+    return delay; the line is free again ``target_s + exchange_s`` after that tick's
+    deadline, and each tick deadline before then finds the reply still due.
+    """
+    if not lt.half_duplex:
+        return 0
+    return max(0, math.ceil((lt.target_s + lt.exchange_s) * rate - 1e-9) - 1)
+
+
+def link_limit(cal: calib.Calibration, baud: float, poll_period: float = 0.1) -> tuple[float, int]:
+    """(most ticks per second, bytes of one target packet) a serial line at ``baud`` carries.
+
+    The per-tick bound counts only what every tick carries: its target packet
+    (10 bits per byte, 8N1) must fit in the tick period. The health query is sent
+    once per ``poll_period``, not every tick: on a Maestro (full duplex) its bytes
+    must fit in the slack of the poll period's ticks (the answer comes back on the
+    Maestro's own line); on a DYNAMIXEL bus (half duplex) the streamer holds back
+    the targets of the ticks that come while the answer is due (``held_ticks``),
+    which ``check_rate`` bounds separately (``MAX_HELD_FRACTION``).
+    """
+    lt = line_times(cal, baud)
+    limit = 1.0 / lt.target_s
+    if not lt.half_duplex and poll_period > 0:
+        limit = max(0.0, 1.0 - lt.exchange_s / poll_period) / lt.target_s
+    return limit, lt.target_bytes
+
+
+# At most this fraction of the ticks of a poll period may wait for a DYNAMIXEL
+# health reply. A tick that waits sends its target late (or not at all, if the
+# reply holds the line past the next deadline), so the servos keep the old goal
+# that long. At a quarter: at least 3/4 of the targets go out on their
+# deadline; the line is held at most about a quarter of the poll period plus a
+# tick (~25 ms + T at the default 0.1 s), well inside the template's 100 ms Bus
+# Watchdog and the 100 ms a stop may take (a stop waits for the line too); and
+# the health check keeps its period. Beyond that the stream would spend most of
+# its ticks waiting on health reads: the baud, not the rate, is what to change.
+MAX_HELD_FRACTION = 0.25
+
+
+def _rate_ok(lt: LineTimes, rate: float, poll_period: float) -> bool:
+    if rate * lt.target_s > 1.0 + 1e-9:
+        return False
+    every = poll_slots(rate, poll_period)
+    if not every:
+        return True
+    if lt.half_duplex:
+        return held_ticks(lt, rate) <= MAX_HELD_FRACTION * every
+    return every * (1.0 / rate - lt.target_s) >= lt.exchange_s
 
 
 def check_rate(cal: calib.Calibration, rate: float, baud: float | None = None, poll_period: float = 0.1) -> None:
-    """Refuse, in one line (InputError), a rate the streamer or the serial line cannot hold."""
+    """Refuse, in one line (InputError), a rate the streamer or the serial line cannot hold.
+
+    With ``baud``: a rate whose target packet alone does not fit in a tick
+    (``link_limit``), and on a DYNAMIXEL bus a rate at which one health exchange
+    would hold back more than ``MAX_HELD_FRACTION`` of a poll period's ticks.
+    """
     if not (rate > 0 and math.isfinite(rate)):
         raise InputError(f"--rate {rate!r} must be a positive finite number of ticks per second")
     if rate > MAX_RATE:
         raise InputError(f"--rate {rate:g} is above the {MAX_RATE:g} Hz limit: servos take a new position every "
                          f"1-20 ms at best and a host loop cannot keep a shorter tick than 0.5 ms; use --rate {MAX_RATE:g} or less")
-    if baud:
-        limit, nbytes = link_limit(cal, baud, poll=poll_period > 0)
-        if rate > limit:
-            how = ("raise the baud (the servos' Baud Rate setting) or lower --rate" if cal.kind == "dynamixel" else
-                   "raise the baud (a Maestro on its USB command port ignores the baud, so a higher @BAUD costs nothing there) "
-                   "or lower --rate")
-            raise InputError(f"--rate {rate:g}: a tick puts {nbytes} bytes on the line"
-                             + (" (targets, health read, its reply and the servo's 500 µs return delay)" if cal.kind == "dynamixel" else "")
-                             + f"; {baud:g} baud carries at most {math.floor(limit):d} such ticks per second; {how}")
+    if not baud:
+        return
+    lt = line_times(cal, baud)
+    if _rate_ok(lt, rate, poll_period):
+        return
+    how = ("raise the baud (the servos' Baud Rate setting)" if cal.kind == "dynamixel" else
+           "raise the baud (a Maestro on its USB command port ignores the baud, so a higher @BAUD costs nothing there)")
+    best = next((r for r in range(min(int(rate), int(MAX_RATE)), 0, -1) if _rate_ok(lt, float(r), poll_period)), None)
+    lower = f" or use --rate {best:d}" if best else ""
+    limit, nbytes = link_limit(cal, baud, poll_period)
+    if rate > limit:
+        extra = "" if lt.half_duplex or not poll_period > 0 else f", with a {lt.query_bytes}-byte health query every {poll_period:g} s"
+        raise InputError(f"--rate {rate:g}: each tick puts a {nbytes}-byte target packet on the line; {baud:g} baud carries at most "
+                         f"{math.floor(limit):d} such ticks per second{extra}; {how}{lower}")
+    every, held = poll_slots(rate, poll_period), held_ticks(lt, rate)
+    raise InputError(f"--rate {rate:g}: a tick with a DYNAMIXEL health read holds the half-duplex line "
+                     f"{(lt.target_s + lt.exchange_s) * 1e3:.1f} ms at {baud:g} baud ({nbytes}-byte targets, {lt.query_bytes}-byte query, "
+                     f"the servo's {DXL_RETURN_DELAY_S * 1e6:.0f} µs return delay, {lt.reply_bytes}-byte reply), so {held} of every {every} "
+                     f"ticks would wait for it (over {MAX_HELD_FRACTION:.0%}); {how}{lower}")
 
 
 def start_point(model) -> np.ndarray:
@@ -388,8 +484,9 @@ def run(model, cal: calib.Calibration, port, cfg: StreamConfig, *, stop: Stop | 
     alpha = 1.0 - math.exp(-T / cfg.tau) if cfg.tau > 0 else 1.0
     dry = getattr(port, "dry", False)
 
-    lat, comp, wr, work = array("d"), array("d"), array("d"), array("d")
+    lat, comp, wr, work, waits = array("d"), array("d"), array("d"), array("d"), array("d")
     ticks = overruns = packets = nbytes = 0
+    polls = replies = line_waits = line_skips = 0
     motion_ticks = 0
     lag_steps = 0
     motion_s = ramp_s = 0.0
@@ -404,7 +501,8 @@ def run(model, cal: calib.Calibration, port, cfg: StreamConfig, *, stop: Stop | 
         arrays = (np.frombuffer(a) for a in (lat, comp, wr, work)) if samples else (np.zeros(0),) * 4
         return Telemetry(ticks, overruns, packets, nbytes, *arrays, backend,
                          prev_sched is not None, float(cfg.rate), motion_ticks, motion_s, ramp_s, lag,
-                         None if (ramp_at is None or stop.at is None or reason != stop.reason) else max(0.0, ramp_at - stop.at))
+                         None if (ramp_at is None or stop.at is None or reason != stop.reason) else max(0.0, ramp_at - stop.at),
+                         polls, replies, line_waits, line_skips, np.frombuffer(waits) if samples else np.zeros(0))
 
     prev_sched = None
     gc.collect()
@@ -429,8 +527,9 @@ def run(model, cal: calib.Calibration, port, cfg: StreamConfig, *, stop: Stop | 
     speed_target, amp_target = speed, amp
     collector = bus.collector()
     outstanding = None  # (request, deadline) of the health query in flight
-    poll_every = max(1, int(round(cfg.poll_period * cfg.rate))) if cfg.poll_period > 0 and not dry else 0
-    polls = 0
+    poll_every = poll_slots(cfg.rate, cfg.poll_period) if not dry else 0
+    next_poll = 0  # tick slot of the next health query
+    half_duplex = bus.half_duplex
     n_run = None if cfg.duration is None else int(round(cfg.duration * cfg.rate))  # tick slots of wall time
     tol = cfg.rest_tolerance * np.abs(t.j_span)
     ramping = False
@@ -442,6 +541,45 @@ def run(model, cal: calib.Calibration, port, cfg: StreamConfig, *, stop: Stop | 
 
     def urgent():
         return stop.urgent
+
+    def take_reply():
+        """The answer to the outstanding health query if it is in (non-blocking), else None."""
+        try:
+            chunk = _read_available(port)
+        except PORT_ERRORS as e:
+            raise PortDead(f"read failed ({e})") from None
+        if chunk:
+            collector.feed(chunk)
+        return collector.take(outstanding[0].reply)
+
+    def wait_reply():
+        """Wait for the outstanding health answer: None once its deadline passed. The half-duplex
+        line is the servo's until then, so nothing else is written meanwhile."""
+        while True:
+            r = take_reply()
+            if r is not None or clock() > outstanding[1]:
+                return r
+            time.sleep(LINE_POLL_S)
+
+    def free_line() -> bool:
+        """Before a write outside the tick (the fault ramp, the release): let a due health reply
+        finish first. False if the port failed."""
+        nonlocal outstanding
+        if outstanding is None or not half_duplex:
+            return True
+        try:
+            wait_reply()
+        except PortDead:
+            return False
+        outstanding = None
+        return True
+
+    def end_reason():
+        if stop.reason is not None:
+            return stop.reason, code
+        if n_run is not None and k >= n_run:
+            return "duration reached", 0
+        return None, code
 
     gc_was = gc.isenabled()
     gc.disable()  # a collection pause in the loop is lateness; the loop allocates little
@@ -487,31 +625,45 @@ def run(model, cal: calib.Calibration, port, cfg: StreamConfig, *, stop: Stop | 
                 k += missed
                 if not ramping:
                     overruns += missed
+
+            if not ramping:
+                reason, code = end_reason()  # what may end the run
+            # --- the health answer: checked while moving; on a half-duplex bus also waited for
+            # (the line is the servo's until it is in: a target written now would collide with it)
+            if outstanding is not None and (half_duplex or (not ramping and reason is None)):
+                r = take_reply()
+                if r is None and half_duplex:
+                    r = wait_reply()
+                    line_waits += 1
+                    after = clock()
+                    waits.append((after - max(now, deadline)) * 1e6)
+                    # slots whose deadline also passed while the line was held: skipped (the CPG still runs them)
+                    held = int((after - deadline) // T) - missed if after - deadline >= T else 0
+                    if held > 0:
+                        k += held
+                        missed += held
+                        if not ramping:
+                            line_skips += held
+                    now = after
+                    if not ramping and reason is None:
+                        reason, code = end_reason()  # a stop may have come, or the end, during the wait
+                if r is not None:
+                    req = outstanding[0]
+                    outstanding = None
+                    replies += 1
+                    fault = bus.check(req, r)
+                    if fault and not ramping and reason is None:
+                        raise Fault(fault)
+                elif now > outstanding[1]:
+                    what = outstanding[0].what
+                    outstanding = None
+                    if not ramping and reason is None:
+                        raise Fault(f"serial timeout: no answer to {what} within {cal.reply_timeout:g} s")
             # Command time since the last packet's slot: the slew bound's time step.
             # (Negative lateness: a stop request woke this tick before its slot.)
             dt_cmd = T * (1 + missed) if late >= 0 else T + late
 
             if not ramping:
-                # --- what may end the run
-                if stop.reason is not None:
-                    reason = stop.reason
-                elif n_run is not None and k >= n_run:
-                    reason, code = "duration reached", 0
-                if reason is None and outstanding is not None:
-                    try:
-                        chunk = _read_available(port)
-                    except PORT_ERRORS as e:
-                        raise PortDead(f"read failed ({e})") from None
-                    if chunk:
-                        collector.feed(chunk)
-                    r = collector.take(outstanding[0].reply)
-                    if r is not None:
-                        fault = bus.check(outstanding[0], r)
-                        if fault:
-                            raise Fault(fault)
-                        outstanding = None
-                    elif now > outstanding[1]:
-                        raise Fault(f"serial timeout: no answer to {outstanding[0].what} within {cal.reply_timeout:g} s")
                 if reason is not None:
                     ramping = True
                     t_stop = now
@@ -540,11 +692,12 @@ def run(model, cal: calib.Calibration, port, cfg: StreamConfig, *, stop: Stop | 
             w0 = clock()
             try:
                 port.write(pkt)
-                if poll_every and not ramping and outstanding is None and ticks % poll_every == 0:
+                if poll_every and not ramping and outstanding is None and k >= next_poll:
                     req = bus.poll(polls)
-                    polls += 1
                     port.write(req.data)
-                    outstanding = (req, now + cal.reply_timeout)
+                    polls += 1
+                    next_poll = k + poll_every
+                    outstanding = (req, clock() + cal.reply_timeout)
             except PORT_ERRORS as e:
                 raise PortDead(f"write failed ({e})") from None
             w1 = clock()
@@ -596,7 +749,7 @@ def run(model, cal: calib.Calibration, port, cfg: StreamConfig, *, stop: Stop | 
         r0 = clock()
         if t_stop is None and t0 is not None:
             motion_s = r0 - t0
-        rested = _ramp(port, bus, cal, t, q_cmd, cfg, stop, clock)
+        rested = _ramp(port, bus, cal, t, q_cmd, cfg, stop, clock) if free_line() else None
         ramp_s = clock() - r0
         if rested is None:
             port_ok = False
@@ -609,7 +762,7 @@ def run(model, cal: calib.Calibration, port, cfg: StreamConfig, *, stop: Stop | 
         _leave_realtime(prev_sched)
     if stop.reason is not None and reason == stop.reason:
         code = _signal_code(reason)
-    if port_ok:
+    if port_ok and free_line():
         released = _release(port, bus)
     tel = telemetry()
     if warn is not None and not warned and tel.degraded:
