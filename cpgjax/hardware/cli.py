@@ -1,9 +1,12 @@
 """``cpgjax calibrate`` and ``cpgjax stream``: thin wrappers over the adapter.
 
-    cpgjax calibrate --template MODEL --out servos.toml [--kind maestro|dynamixel]
+    cpgjax calibrate --template MODEL --out servos.toml [--kind maestro|dynamixel] [--base FILE.py]
     cpgjax calibrate --device maestro:/dev/ttyACM0 --channel 3      (jog one servo from stdin)
     cpgjax stream MODEL --device maestro:/dev/ttyACM0 --calibration servos.toml
-                  [--rate HZ] [--duration S] [--speed X] [--amplitude X] [--dry-run]
+                  [--rate HZ] [--duration S] [--speed X] [--amplitude X] [--dry-run] [--base FILE.py]
+
+``--base FILE.py`` opens a model fitted on a user's oscillator (checked against
+the source hash the model stores; see ``cpgjax trust-base``).
 
 ``--device`` is ``maestro:PORT[@BAUD]`` or ``dynamixel:PORT[@BAUD]``. The
 stream prints one line on stderr saying why it stopped and what it did to
@@ -11,8 +14,10 @@ the servos, and a JSON telemetry line on stdout (strict JSON: no NaN); its
 exit status is 0 when ``--duration`` (wall time) ran out, 130/143 after
 SIGINT/SIGTERM, 1 after a fault. Bad input, output paths included, is refused
 in one line (exit 2) before any port is opened: a --rate above
-``streamer.MAX_RATE`` or above what the line's baud carries, a --log or
---telemetry that cannot be written, a jog channel the controller lacks.
+``streamer.MAX_RATE`` or above what the line's baud carries
+(``streamer.check_rate``), a --log or --telemetry that cannot be written, a
+``--backend numpy`` for a base with no NumPy step, a jog channel the
+controller lacks.
 """
 from __future__ import annotations
 
@@ -26,6 +31,7 @@ import threading
 import time
 
 from cpgjax import files
+from cpgjax.cli_args import add_base_option, open_model
 from cpgjax.errors import InputError
 
 DEFAULT_BAUD = {"maestro": 115200, "dynamixel": 57600}
@@ -78,6 +84,7 @@ def register(subparsers) -> None:
     c.add_argument("--device", help="maestro:PORT[@BAUD] or dynamixel:PORT[@BAUD] to jog a servo on")
     c.add_argument("--channel", type=int, help="Maestro channel or DYNAMIXEL ID to jog")
     c.add_argument("--start", type=float, default=None, help="first position (µs or counts; default 1500 µs / 2048 counts)")
+    add_base_option(c)
     c.set_defaults(func=_calibrate)
 
     s = subparsers.add_parser("stream", help="play a model on servos (Maestro, DYNAMIXEL) at a fixed rate",
@@ -101,6 +108,7 @@ def register(subparsers) -> None:
     s.add_argument("--dry-run", action="store_true", help="run the same pipeline into a null sink (no port is opened)")
     s.add_argument("--log", help="write every packet sent as '<seconds> <hex>' lines to this file")
     s.add_argument("--telemetry", help="write the telemetry summary (JSON) to this file")
+    add_base_option(s)
     s.set_defaults(func=_stream)
 
 
@@ -115,7 +123,6 @@ def _check_out(path: str, flag: str, inputs=()) -> str:
 
 
 def _calibrate(args) -> int:
-    from cpgjax import model as mdl
     from cpgjax.hardware import calibration as calib
 
     if args.template:
@@ -123,12 +130,13 @@ def _calibrate(args) -> int:
             raise InputError("give either --template MODEL --out FILE or --device ... --channel N, not both")
         if not args.out:
             raise InputError("--template needs --out FILE (e.g. --out servos.toml)")
-        _check_out(args.out, "--out", (args.template,))
+        _check_out(args.out, "--out", (args.template, args.base_file))
         if os.path.exists(args.out) and not args.force:
             raise InputError(f"{args.out!r} exists; pass --force to overwrite it")
-        text = calib.template(mdl.load(args.template), args.kind or "maestro")
+        text = calib.template(open_model(args, "template"), args.kind or "maestro")
         files.write_text(args.out, text)
-        print(f"wrote {args.out}: edit channels, ranges, rest pose and max_speed, then try `cpgjax stream {args.template} "
+        base = f" --base {args.base_file}" if args.base_file else ""
+        print(f"wrote {args.out}: edit channels, ranges, rest pose and max_speed, then try `cpgjax stream {args.template}{base} "
               f"--device ... --calibration {args.out} --dry-run`")
         return 0
     if args.device:
@@ -227,20 +235,22 @@ def _stdin_control(q: "queue.Queue"):
 
 
 def _stream(args) -> int:
-    from cpgjax import model as mdl
     from cpgjax.hardware import calibration as calib
+    from cpgjax.hardware import step as hstep
     from cpgjax.hardware import streamer
 
     kind, path, baud = parse_device(args.device)
     # Outputs first: a bad --log / --telemetry costs nothing, and no port is opened.
-    inputs = (args.model, args.calibration)
+    inputs = (args.model, args.calibration, args.base_file)
     if args.log is not None:
         _check_out(args.log, "--log", inputs)
     if args.telemetry is not None:
         _check_out(args.telemetry, "--telemetry", inputs)
     if args.log is not None and args.telemetry is not None and files.resolve(args.log) == files.resolve(args.telemetry):
         raise InputError(f"--log and --telemetry are the same file {args.log!r}; give two names")
-    model = mdl.load(args.model)
+    model = open_model(args, "model")
+    if args.backend == "numpy" and not hstep.numpy_supported(model.params):
+        hstep.numpy_step(model.params, 1.0 / args.rate, args.method)  # refuses in one line, before any port
     cal = calib.load(args.calibration)
     if cal.kind != kind:
         raise InputError(f"--device is a {kind} but {args.calibration!r} is a {cal.kind} calibration; use a matching pair")

@@ -7,12 +7,14 @@ Two backends compute the same ``cpgjax.cpg.step``:
   the loop. Its cost is mostly dispatch (tens of µs on a laptop CPU).
 - ``"numpy"``: the same arithmetic exported to NumPy: f1 and f2 are read out
   as float32 weight matrices and the base oscillator's field is a NumPy
-  formula (Hopf and Van der Pol; other oscillators use the JAX backend). It
+  formula (the built-in Hopf and Van der Pol, recognised by identity, not by
+  name: a user's oscillator, whatever it is called, uses the JAX backend). It
   matches the JAX step to float32 rounding (``tests/test_hardware_step.py``).
 
 ``make(..., backend="auto")`` times both on this machine and keeps the faster,
 so the per-tick compute is the cheaper of the two wherever the stream runs
-(CPU or GPU JAX).
+(CPU or GPU JAX); for a base with no NumPy field it is the JAX step, and an
+explicit ``backend="numpy"`` is refused in one line (``InputError``).
 """
 from __future__ import annotations
 
@@ -21,6 +23,8 @@ from typing import Callable
 
 import numpy as np
 
+from cpgjax import oscillators
+from cpgjax.errors import InputError
 from cpgjax.maps import mlp
 
 # NumPy twins of the built-in base oscillators' vector fields (x, y) -> (x', y').
@@ -31,19 +35,30 @@ _FIELDS = {
 }
 
 
+def _field_name(params) -> str | None:
+    """The built-in whose NumPy field applies: by identity, never by name (a user's
+    oscillator may call itself "hopf" and have another field)."""
+    name = oscillators.builtin_name(params.base)
+    return name if name in _FIELDS else None
+
+
 def numpy_supported(params) -> bool:
-    return params.base.name in _FIELDS
+    return _field_name(params) is not None
 
 
 def numpy_step(params, dt: float, method: str = "euler") -> Callable:
     """``cpg.step`` for fixed weights as float32 NumPy (see module docstring)."""
-    if not numpy_supported(params):
-        raise ValueError(f"no NumPy export for base oscillator {params.base.name!r}")
+    field_name = _field_name(params)
+    if field_name is None:
+        user = oscillators.builtin_name(params.base) is None
+        raise InputError(f"--backend numpy: there is no NumPy step for the base oscillator {params.base.name!r}"
+                         + (" (a user's oscillator, not the built-in)" if user else "")
+                         + f"; only the built-in {', '.join(_FIELDS)} have one; use --backend auto or jax")
     f32 = np.float32
     fw = [(np.asarray(w, f32), np.asarray(b, f32)) for w, b in mlp.layers(params.forward)]
     bw = [(np.asarray(w, f32), np.asarray(b, f32)) for w, b in mlp.layers(params.backward)]
     bp = type(params.base_params)(*(f32(v) for v in params.base_params))
-    field = _FIELDS[params.base.name]
+    field = _FIELDS[field_name]
     center = np.asarray(params.center, f32)
     dt_base = f32(params.dt_base)
     neg_contraction = -f32(params.contraction)
