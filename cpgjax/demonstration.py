@@ -7,16 +7,52 @@ rest into loops at returns to a reference point, gives each loop its own
 time-uniform phase (so a slow loop and a fast loop line up) and fits one
 Fourier series to all loops at once (harmonics chosen by GCV). The demo's
 period in seconds is the mean loop duration.
+
+Long recordings cost about what a 10^4-row one does: the autocorrelation is an
+FFT; the spatial-return checks use at most ``_REC_STARTS`` start samples and
+``_REC_SHIFTS`` coarse shifts (refined to single samples); a demo with 512+
+samples a period is decimated to 512-1023 (cut times are interpolated, and the
+period is the mean over all loops, so it loses nothing measurable); the
+transient is searched in the first ``_HEAD_ROWS`` rows; the Fourier series is
+fitted to a fixed random subset of ``_FIT_SAMPLES`` samples spread over all
+loops. Demos below those sizes (and with at most 32 period candidates) go through exactly as before.
+
+``read`` loads a file, finds a time column (by its header name, or a first
+column that is strictly increasing: a periodic joint never is over several
+loops), removes it and returns the sample rate it implies.
 """
 from __future__ import annotations
 
+import csv
+import io
 import os
+import re
+import sys
 from typing import NamedTuple
 
 import numpy as np
 
 from cpgjax import cycle as cyc
 from cpgjax.errors import InputError
+
+_REC_STARTS = 5000  # start samples a spatial-return median is taken over (evenly spread)
+_REC_SHIFTS = 320  # shifts per 0.85-1.15 lag window searched one by one (lags up to 1066); wider: a coarse grid, refined
+_MAX_PEAKS = 32  # autocorrelation peaks (shortest lags first) tried as the period
+_MAX_PERIOD_SAMPLES = 512  # decimate when a period has 2x this many samples or more, to 512-1023
+_HEAD_ROWS = 50_000  # rows the transient is searched in (after decimation)
+_FIT_SAMPLES = 20_000  # samples the Fourier series is fitted to (a fixed random subset of longer demos)
+_PROGRESS_AFTER_S = 3.0  # a progress line on stderr once extraction has taken this long
+
+# The model integrates joint states in float32, 24 significant bits: a joint value v is stored to within
+# |v| 2^-24 = 6e-8 |v|. Where the loops span s = 1e-4 |v|, each stored state is off by up to 6e-4 s, and over
+# a 200-step loop the rounding random-walks ~sqrt(200) x 3e-4 s = 0.4 % of s: the size of the fit's own shape
+# error (0.3 % of the size on a clean demo), so below 1e-4 the float32 model no longer follows the demo's loop.
+# Measured (bean demo, 2.3 x 1.6 in size): + 1e5 (loops 1.6e-5 of the offset) still fits (same period, 100 %
+# recovery, 0.36 % shape gap); + 3e5 (5e-6) and beyond fail outright (learned period 50 % off, 3 % recovery).
+# 1e-4 keeps a 6x margin for thinner loops and more joints.
+_MIN_RELATIVE_SPAN = 1e-4
+_GRID_TOL = 0.1  # time stamps within 0.1 step of a uniform grid are taken as uniform (see _split_time)
+_MAX_GAP_STEPS = 4  # a time step over 4.5 nominal steps (4+ samples missing) is a gap, not jitter
 
 
 class CycleFit(NamedTuple):
@@ -27,43 +63,264 @@ class CycleFit(NamedTuple):
     harmonics: int  # Fourier harmonics kept
 
 
-def load(path: str) -> np.ndarray:
-    """Read a demo ``.npy`` or ``.csv`` of shape [T, D] (D >= 2) and validate it."""
+class Recording(NamedTuple):
+    data: np.ndarray  # [T, D] validated float64 joint samples: time column removed, uniform time steps
+    rate: float | None  # samples per second implied by a time column; None without one (or a bare sample index)
+    source: str  # where ``rate`` (and any resampling) came from, for messages; "" without a time column
+
+
+def read(path: str) -> Recording:
+    """Read a demo ``.npy`` or ``.csv`` [T, D] (D >= 2 joints, plus an optional time column) and validate it.
+
+    A time column is one whose header name says so (t, time, timestamp, seconds, ...; "ms" names and
+    "(ms)" units are milliseconds; frame/index/sample are a bare sample index, rate None), or an unnamed
+    first column that is strictly increasing (taken as seconds; integers stepping by 1 as a sample index).
+    It is removed. Uniform stamps (each within 0.1 step of a uniform grid, which timestamp rounding
+    always is) give rate = 1 / their mean step; dropped samples or irregular stamps are resampled to
+    uniform steps by linear interpolation (``source`` says so); a gap of 4+ missing samples, or a named
+    time column that does not increase, is refused.
+    """
     if not os.path.exists(path):
         raise InputError(f"demo file {path!r} does not exist")
     ext = os.path.splitext(path)[1].lower()
     if ext not in (".npy", ".csv"):
         raise InputError(f"demo file {path!r} has extension {ext or '(none)'!r}; give a .npy or .csv file of shape [T, D]")
+    names = lines = None
     try:
         if ext == ".npy":
-            data = np.load(path, allow_pickle=False)
+            arr = _load_npy(path)
         else:
-            data = _load_csv(path)
+            arr, names, lines = _load_csv(path)
     except InputError:
         raise
-    except Exception as e:  # unreadable, truncated, pickled object array, ...
+    except Exception as e:  # unreadable, truncated, object array, ...
         raise InputError(f"cannot read demo file {path!r}: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else 'unreadable'}") from None
-    return validate(np.asarray(data), name=path)
+    data, rate, source = _split_time(np.asarray(arr), names, lines, path)
+    return Recording(validate(data, name=path), rate, source)
+
+
+def load(path: str) -> np.ndarray:
+    """Read a demo ``.npy`` or ``.csv`` and validate it: ``read(path).data`` (the time column removed)."""
+    return read(path).data
+
+
+def _load_npy(path):
+    with open(path, "rb") as f:
+        magic = f.read(6)
+    if not magic:
+        raise InputError(f"demo file {path!r} is empty")
+    if magic[:2] == b"PK":
+        raise InputError(f"demo file {path!r} is an .npz archive, not a .npy array; save the demo array alone with numpy.save")
+    if magic != b"\x93NUMPY":
+        raise InputError(f"demo file {path!r} is not a valid .npy array (no .npy header; write it with numpy.save)")
+    return np.load(path, allow_pickle=False)
+
+
+def _number(field: str, decimal_comma: bool) -> float:
+    f = field.strip()
+    if len(f) >= 2 and f[0] == f[-1] and f[0] in "\"'":
+        f = f[1:-1].strip()
+    if decimal_comma:
+        f = f.replace(",", ".")
+    return float(f)
+
+
+def _delimiter(line: str):
+    for d in (";", ",", "\t"):
+        if d in line:
+            return d
+    return None  # whitespace
+
+
+def _fields(line: str, delim):
+    if delim is None:
+        return line.split()
+    if '"' in line:
+        return next(csv.reader([line], delimiter=delim))
+    return line.split(delim)
+
+
+def _is_number(field: str) -> bool:
+    try:
+        _number(field, True)
+        return True
+    except ValueError:
+        return False
+
+
+def _content(line: str) -> bool:
+    return bool(line.strip()) and not line.lstrip().startswith("#")
 
 
 def _load_csv(path):
-    with open(path, "r", encoding="utf-8", errors="strict") as f:
-        lines = [ln for ln in f.read().splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
-    if not lines:
+    """-> (array [T, D] (or [T] for one column), column names or None, row -> its file line number).
+
+    Separators: ``;`` (then ``,`` inside a field is a decimal comma: ``1,5;2,25`` is 1.5 and 2.25), ``,``,
+    tab or spaces, chosen from the first data row. Blank lines and ``#`` comments are skipped; a first row
+    with no numbers at all is the header (so is a ``# a,b`` comment right above the data, numpy.savetxt's);
+    a first row that is partly numeric is an error, as is any later non-numeric field. Rows are parsed by
+    numpy.loadtxt; where it fails, line by line for a message with the file's own line number."""
+    with open(path, "rb") as f:
+        raw = f.read()
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        line = raw.count(b"\n", 0, e.start) + 1
+        raise InputError(f"demo file {path!r} is not UTF-8 text (byte 0x{raw[e.start]:02x} on line {line}); "
+                         "save it as a UTF-8 (or plain ASCII) CSV") from None
+    lines = text.splitlines()
+    found = (i for i, ln in enumerate(lines) if _content(ln))
+    first_i = next(found, None)
+    if first_i is None:
         raise InputError(f"demo file {path!r} is empty")
-    rows = []
-    for i, ln in enumerate(lines):
+    names = None
+    first = lines[first_i].split("#")[0]
+    f0 = _fields(first, _delimiter(first))
+    numeric = [_is_number(v) for v in f0]
+    pandas_index = len(f0) > 1 and not f0[0].strip() and [v.strip() for v in f0[1:]] == [str(k) for k in range(len(f0) - 1)]
+    if not any(numeric) or pandas_index:
+        names = [v.strip().strip("\"'") for v in f0]
+        data_i = next(found, None)
+        if data_i is None:
+            raise InputError(f"demo file {path!r} has a header (line {first_i + 1}) but no data rows")
+    elif not all(numeric):
+        bad = f0[numeric.index(False)]
+        raise InputError(f"demo file {path!r} line {first_i + 1} mixes numbers and text ({bad.strip()[:20]!r} is not a number): "
+                         f"a header row has no numbers, a data row only numbers: {lines[first_i][:60]!r}")
+    else:  # numpy.savetxt(header=...) writes the names as a comment right above the data
+        data_i = first_i
+        if first_i > 0 and lines[first_i - 1].lstrip().startswith("#"):
+            cand = lines[first_i - 1].lstrip()[1:].strip()
+            cf = _fields(cand, _delimiter(cand))
+            if len(cf) == len(f0) and not any(_is_number(v) for v in cf):
+                names = [v.strip().strip("\"'") for v in cf]
+    delim = _delimiter(lines[data_i].split("#")[0])
+    decimal_comma = delim == ";"
+    rows_at = None
+
+    def line_of(k):  # the file line of data row k (computed only for a message)
+        nonlocal rows_at
+        if rows_at is None:
+            rows_at = [i + 1 for i in range(data_i, len(lines)) if _content(lines[i])]
+        return rows_at[k]
+
+    body = "\n".join(lines[data_i:])
+    try:
+        arr = np.loadtxt(io.StringIO(body.replace(",", ".") if decimal_comma else body), delimiter=delim,
+                         comments="#", quotechar='"', ndmin=2, dtype=np.float64)
+    except ValueError:
+        arr = _parse_rows(path, lines, data_i, delim, decimal_comma)  # names the bad line (or parses it after all)
+    if names is not None and len(names) != arr.shape[1]:
+        raise InputError(f"demo file {path!r}: the header names {len(names)} columns but the rows have {arr.shape[1]}")
+    return (arr[:, 0] if arr.shape[1] == 1 else arr), names, line_of
+
+
+def _parse_rows(path, lines, data_i, delim, decimal_comma):
+    rows, at = [], []
+    for i in range(data_i, len(lines)):
+        ln = lines[i].split("#")[0]
+        if not ln.strip():
+            continue
+        fields = _fields(ln, delim)
         try:
-            rows.append([float(v) for v in ln.replace(";", ",").split(",")])
+            rows.append([_number(v, decimal_comma) for v in fields])
         except ValueError:
-            if i == 0:  # a header row
-                continue
-            raise InputError(f"demo file {path!r} line {i + 1} is not numeric: {ln[:60]!r}") from None
-    widths = {len(r) for r in rows}
-    if len(widths) != 1:
-        raise InputError(f"demo file {path!r} has rows of different lengths {sorted(widths)}; every row needs the same D columns")
-    arr = np.array(rows, float)
-    return arr[:, 0] if arr.shape[1] == 1 else arr
+            what = "a decimal-comma number" if decimal_comma else "a number"
+            bad = next(v for v in fields if not _is_number(v))
+            raise InputError(f"demo file {path!r} line {i + 1}: {bad.strip()[:20]!r} is not {what}: {lines[i][:60]!r}") from None
+        at.append(i + 1)
+        if len(rows[-1]) != len(rows[0]):
+            raise InputError(f"demo file {path!r} line {i + 1} has {len(rows[-1])} fields, line {at[0]} has {len(rows[0])}; "
+                             "every row needs the same D columns")
+    return np.array(rows, np.float64)
+
+
+_TIME_NAMES = {"t", "time", "times", "timestamp", "timestamps", "seconds", "sec", "secs", "elapsed",
+               "time_s", "t_s", "time_sec", "t_sec", "timestamp_s", "elapsed_s"}
+_MS_NAMES = {"ms", "t_ms", "time_ms", "timestamp_ms", "elapsed_ms", "milliseconds", "millis"}
+# Not "n", "i", "step": joints may be called that (north-east-down "n,e,d").
+_INDEX_NAMES = {"frame", "frames", "index", "idx", "sample", "samples", "frame_index", "sample_index", "frame_number"}
+
+
+def _column_kind(name: str):
+    """'s' or 'ms' (a time column, in seconds or milliseconds), 'index' (a sample counter) or None, by header name."""
+    n = name.strip().lower()
+    unit = None
+    m = re.fullmatch(r"(.*?)[\s_]*[(\[]\s*(s|sec|ms)\s*[)\]]", n)  # "time (s)", "t [ms]"
+    if m:
+        n, unit = m.group(1), m.group(2)
+    n = re.sub(r"[\s\-]+", "_", n)
+    if n in _MS_NAMES or (unit == "ms" and n in _TIME_NAMES | {""}):
+        return "ms"
+    if n in _TIME_NAMES or (unit is not None and n == ""):
+        return "s"
+    return "index" if n in _INDEX_NAMES else None
+
+
+def _split_time(arr, names, lines, path):
+    """-> (joint data, rate or None, source): the time column found, checked, removed; irregular stamps resampled.
+
+    Uniform means every stamp within ``_GRID_TOL`` = 0.1 step of a uniform grid (through the first and last
+    stamps). Timestamp rounding is within that (1 ms stamps at up to 200 Hz), though it shows as up to 12 % step
+    "jitter" at 120 Hz: the per-step jitter is the wrong test (a 1 % bound would resample perfectly uniform data).
+    Leaving a 0.1-step timing error costs at most 0.5 % of a loop at 20 samples a period (zero-mean, and the
+    loops average it out); beyond it, or where samples are missing, linear interpolation onto uniform steps is
+    closer to the truth (its error is ~0.6 % of the size at 20 samples a period, 0.03 % at 100). A gap of 4+
+    missing samples would be bridged by a straight chord, so it is refused."""
+    if arr.ndim != 2 or arr.shape[1] < 2 or arr.dtype.kind not in "fiu" or arr.shape[0] < 3:
+        return arr, None, ""
+    cols = [(j, k, f"column {nm!r}") for j, nm in enumerate(names or []) if (k := _column_kind(nm))]
+    named = bool(cols)
+    if not cols:
+        c0 = arr[:, 0].astype(float)
+        if np.all(np.diff(c0) > 0):
+            counter = bool(np.all(c0 == np.round(c0)) and np.median(np.diff(c0)) == 1)
+            first = f"column {names[0]!r}" if names and names[0] else "the first column"
+            cols = [(0, "index" if counter else "s", f"{first} (strictly increasing)")]
+    if not cols:
+        return arr, None, ""
+
+    def where(i):
+        return f"line {lines(i)}" if lines else f"row {i}"
+
+    j, kind, label = next((c for c in cols if c[1] != "index"), cols[0])
+    tc = arr[:, j].astype(float)
+    dt = np.diff(tc)
+    notup = np.flatnonzero(~(dt > 0))
+    if notup.size:  # only a named column gets here
+        i = int(notup[0])
+        raise InputError(f"{path}: {label} is a time column by its name but does not increase: {where(i + 1)} ({tc[i + 1]:.6g}) "
+                         f"comes after {where(i)} ({tc[i]:.6g}); sort the rows, drop repeated samples or rename the column")
+    drop = {c[0] for c in cols}
+    data = arr[:, [k for k in range(arr.shape[1]) if k not in drop]].astype(np.float64)
+    dropped = ", ".join(c[2] for c in cols)
+    if data.shape[1] < 2:
+        raise InputError(f"{path}: {dropped} is time, which leaves D = {data.shape[1]} joint column; a limit cycle needs D >= 2 joints")
+    unit = {"s": " s", "ms": " ms", "index": " samples"}[kind]
+    # Steps of about k median steps are k - 1 dropped samples, unless so many steps are long that the stamps
+    # are just irregular: then the grid is their mean step.
+    k = np.maximum(1.0, np.rint(dt / float(np.median(dt))))
+    if np.mean(k > 1) > 0.1:
+        k = np.ones_like(dt)
+    step = float((tc[-1] - tc[0]) / k.sum())
+    gap = np.flatnonzero(dt > (_MAX_GAP_STEPS + 0.5) * step)
+    if gap.size:
+        i = int(gap[0])
+        raise InputError(f"{path}: {label} jumps by {dt[i]:.4g}{unit} from {where(i)} to {where(i + 1)}, "
+                         f"{dt[i] / step - 1:.0f} samples missing at the {step:.4g}{unit} step; split the recording there (or fill the gap)")
+    grid = tc[0] + np.concatenate([[0.0], np.cumsum(k)]) * step
+    dev = float(np.max(np.abs(tc - grid)) / step)
+    note = ""
+    if (k.max() > 1 or dev > _GRID_TOL) and np.all(np.isfinite(data)):  # non-finite rows: validate names them
+        why = f"{int(k.sum() - len(dt))} samples missing" if k.max() > 1 else f"stamps up to {dev:.2f} step off a uniform grid"
+        tu = tc[0] + np.arange(int(k.sum()) + 1) * step
+        data = np.stack([np.interp(tu, tc, data[:, c]) for c in range(data.shape[1])], axis=1)
+        note = f", resampled to uniform {step:.4g}{unit} steps ({why})"
+    rate = None if kind == "index" else 1.0 / (step * (1e-3 if kind == "ms" else 1.0))
+    what = "a sample index, no rate" if kind == "index" else f"{rate:.6g} Hz"
+    if not named and kind != "index":
+        what += ", read as seconds"
+    return data, rate, f"{dropped} ({what}){note}"
 
 
 def validate(data: np.ndarray, name: str = "demo") -> np.ndarray:
@@ -84,8 +341,23 @@ def validate(data: np.ndarray, name: str = "demo") -> np.ndarray:
         raise InputError(f"{name}: NaN or inf in rows {', '.join(map(str, rows[:3]))}{more}; drop or interpolate those samples")
     data = data.astype(np.float64)
     span = data.max(0) - data.min(0)
-    if span.max() <= 1e-9 * (1.0 + np.abs(data).max()):
+    if not span.max() > 0:  # relative to nothing: 1e-12-scale data that moves is not constant
         raise InputError(f"{name}: the signal is constant; a demo must move periodically")
+    big = np.abs(data).max()
+    if big > 1e30 or span.max() < 1e-30:  # (tested: 1e-20 and 1e20 scales fit as well as 1)
+        raise InputError(f"{name}: the joint values (up to {big:.3g}, moving over {span.max():.3g}) are outside what float32 "
+                         "computes with; rescale the data (e.g. to radians or metres)")
+    # float32 joint states (see _MIN_RELATIVE_SPAN); a joint that barely moves is judged by the scale the fit gives
+    # it (5 % of the largest), as its small motion matters only that much.
+    moving = np.maximum(span, 0.05 * span.max())
+    mag = np.abs(data).max(0)
+    rel = moving / np.maximum(mag, 1e-300)
+    j = int(np.argmin(rel))
+    if rel[j] < _MIN_RELATIVE_SPAN:
+        off = float(np.median(data[:, j]))
+        raise InputError(f"{name}: joint {j} moves over {span[j]:.3g} around {off:.10g}: loops {rel[j]:.1e} of the value are "
+                         f"below what the float32 model resolves ({_MIN_RELATIVE_SPAN:g}); subtract the offset "
+                         "(e.g. data - data.mean(0)) and fit again")
     return data
 
 
@@ -96,22 +368,45 @@ def _standardise(x):
     return (x - mu) / sd
 
 
-def _recurrence(y, lag):
-    """Per t: the distance from y(t) to the path between 0.85 and 1.15 lags later.
+def _sq(v):
+    return np.einsum("ij,ij->i", v, v)
 
-    Spatial, so loops drawn at different speeds still count as returns."""
+
+def _recurrence(y, lag, stride=1):
+    """Per start t (every ``stride``-th sample): the distance from y(t) to the path between 0.85 and 1.15 lags later.
+
+    Spatial, so loops drawn at different speeds still count as returns. Windows wider than ``_REC_SHIFTS``
+    shifts are searched on a coarse grid of shifts, then at every shift within one grid step of each start's
+    best (exact where the distance has one minimum per grid step)."""
     lo, hi = int(np.floor(0.85 * lag)), int(np.ceil(1.15 * lag))
     n = len(y) - hi
     if n < 1:
         return np.array([np.inf])
-    d = np.full(n, np.inf)
-    for s in range(lo, hi + 1):
-        d = np.minimum(d, np.linalg.norm(y[s : s + n] - y[:n], axis=1))
-    return d
+    y0 = y[:n:stride]
+    step = max(1, -(-(hi - lo + 1) // _REC_SHIFTS))
+    d = np.full(len(y0), np.inf)
+    best = np.full(len(y0), lo)
+    for s in range(lo, hi + 1, step):
+        ds = _sq(y[s : s + n : stride] - y0)
+        if step == 1:
+            d = np.minimum(d, ds)
+            continue
+        better = ds < d
+        d = np.where(better, ds, d)
+        best = np.where(better, s, best)
+    if step > 1:
+        idx = np.arange(0, n, stride)
+        for o in range(1 - step, step):
+            if o:
+                d = np.minimum(d, _sq(y[idx + np.clip(best + o, lo, hi)] - y0))
+    return np.sqrt(d)
 
 
 def estimate_period(x: np.ndarray, name: str = "demo") -> float:
-    """Rough period in samples: the shortest autocorrelation peak the path spatially returns at."""
+    """Rough period in samples: the shortest autocorrelation peak the path spatially returns at. O(T log T).
+
+    The return checks run on the path decimated to 512-1023 samples a (shortest candidate) period, from at most
+    ``_REC_STARTS`` evenly spread starts: they only choose among the autocorrelation peaks."""
     y = _standardise(x)
     t = len(y)
     n = 1 << int(np.ceil(np.log2(2 * t)))
@@ -123,11 +418,15 @@ def estimate_period(x: np.ndarray, name: str = "demo") -> float:
     below = np.flatnonzero(ac[1:] < 0.0)
     start = below[0] + 1 if len(below) else int(np.argmin(ac[1 : t // 2])) + 1
     hi = t - max(4, t // 20)
-    peaks = [i for i in range(max(start, 1), hi - 1) if ac[i] >= ac[i - 1] and ac[i] >= ac[i + 1] and ac[i] >= 0.3]
-    if not peaks:
+    i = np.arange(max(start, 1), hi - 1)
+    peaks = i[(ac[i] >= ac[i - 1]) & (ac[i] >= ac[i + 1]) & (ac[i] >= 0.3)][:_MAX_PEAKS]
+    if not len(peaks):
         raise InputError(f"{name}: no detectable period (the signal never repeats); record several full periods of a repeating motion")
     # Sub-harmonic peaks (P/2) do not return to the same place; multiples (2P) return no better than P.
-    rec = [float(np.median(_recurrence(y, L))) for L in peaks]
+    q = max(1, int(peaks[0] // _MAX_PERIOD_SAMPLES))
+    yq = y[::q]
+    stride = max(1, -(-len(yq) // _REC_STARTS))
+    rec = [float(np.median(_recurrence(yq, L / q, stride))) for L in peaks]
     best = min(rec)
     if not np.isfinite(best):
         raise InputError(f"{name}: fewer than 1.5 periods recorded; record at least 1.5 (better 4+) loops")
@@ -149,7 +448,7 @@ def _cut_loops(y, t0, p, near=np.inf):
     returns are searched forwards and backwards from it, one per loop, as long as the
     path comes back within ``near`` (standardised units)."""
     t_ref = max(t0, (t0 + len(y)) // 2 - int(p) // 2)
-    d = np.sum((y - y[t_ref]) ** 2, axis=1)
+    d = _sq(y - y[t_ref])
 
     def refine(j):
         if 0 < j < len(y) - 1:
@@ -169,23 +468,27 @@ def _cut_loops(y, t0, p, near=np.inf):
             return None  # no true return there (clipped window, or still settling in)
         return refine(j)
 
-    cuts = [float(t_ref)]
-    while (j := best(int(np.floor(cuts[-1] + 0.7 * p)), int(np.ceil(cuts[-1] + 1.3 * p)))) is not None:
-        cuts.append(j)
-    while (j := best(int(np.floor(cuts[0] - 1.3 * p)), int(np.ceil(cuts[0] - 0.7 * p)))) is not None:
-        cuts.insert(0, j)
-    return np.array(cuts)
+    fwd = [float(t_ref)]
+    while (j := best(int(np.floor(fwd[-1] + 0.7 * p)), int(np.ceil(fwd[-1] + 1.3 * p)))) is not None:
+        fwd.append(j)
+    back = []
+    first = fwd[0]
+    while (j := best(int(np.floor(first - 1.3 * p)), int(np.ceil(first - 0.7 * p)))) is not None:
+        back.append(j)
+        first = j
+    return np.array(back[::-1] + fwd)
 
 
-def _fit_loops(x, cuts, t0, drop=None):
-    """Per-loop time-uniform phases, then one Fourier fit over all loops."""
+def _fit_loops(x, cuts, t0, drop=None, keep=None):
+    """Per-loop time-uniform phases, then one Fourier fit over all loops (over the rows in ``keep``)."""
     durations = np.diff(cuts)
     p_mean = float(durations.mean())
     t = np.arange(len(x), dtype=float)
     phase = np.full(len(x), np.nan)
-    for k in range(len(durations)):
-        m = (t >= cuts[k]) & (t < cuts[k + 1])
-        phase[m] = 2 * np.pi * (t[m] - cuts[k]) / durations[k]
+    k = np.searchsorted(cuts, t, side="right") - 1  # cuts[k] <= t < cuts[k + 1]
+    inside = (k >= 0) & (k < len(durations))
+    ki = k[inside]
+    phase[inside] = 2 * np.pi * (t[inside] - cuts[ki]) / durations[ki]
     tail = np.flatnonzero(t >= cuts[-1])
     frac = (t[tail] - cuts[-1]) / p_mean
     phase[tail[frac < 1.0]] = 2 * np.pi * frac[frac < 1.0]
@@ -195,26 +498,56 @@ def _fit_loops(x, cuts, t0, drop=None):
     use = np.isfinite(phase)
     if drop is not None:
         use &= ~drop
-    coef, rms = cyc.fit_fourier(phase[use], x[use], max_harmonics=int(min(40, p_mean / 3)))
+    fit = use if keep is None else use & keep
+    coef, rms = cyc.fit_fourier(phase[fit], x[fit], max_harmonics=int(min(40, p_mean / 3)))
     return coef, rms, phase, use
+
+
+class _Stages:
+    """A one-line progress note on stderr, shown only once extraction has taken ``_PROGRESS_AFTER_S``."""
+
+    def __init__(self, name, rows, total):
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=total, desc=f"{name}: extracting the cycle from {rows} samples", unit="stage",
+                        delay=_PROGRESS_AFTER_S, leave=False, file=sys.stderr, disable=False)
+
+    def __call__(self):
+        self.bar.update(1)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.bar.close()
 
 
 def extract_cycle(x: np.ndarray, rate: float, name: str = "demo") -> CycleFit:
     """Average the loops of a validated demo [T, D] into one smooth cycle."""
     if not (rate > 0 and np.isfinite(rate)):
         raise InputError(f"--rate must be a positive number of samples per second, got {rate}")
+    with _Stages(name, len(x), 5) as stage:
+        return _extract(x, rate, name, stage)
+
+
+def _extract(x, rate, name, stage):
     p = estimate_period(x, name)
+    stage()
     if p < 8:
         raise InputError(f"{name}: only {p:.1f} samples a period; record at a higher rate (20+ samples a period)")
+    q = max(1, int(p // _MAX_PERIOD_SAMPLES))  # decimation: 512-1023 samples a period are plenty
+    if q > 1:
+        x, p, rate = x[::q], p / q, rate / q
     y = _standardise(x)
     # Transient: the stretch at the start whose state the path does not come back to a loop later.
-    e = _recurrence(y, p)
+    e = _recurrence(y[: _HEAD_ROWS + int(np.ceil(1.15 * p))], p)
     w = max(1, int(p) // 10)
     e_s = _forward_mean(e, w)
     thr = 2.0 * float(np.median(e_s)) + 0.05
     ok = np.flatnonzero(e_s < thr)
     t0 = int(ok[0]) if len(ok) else 0
     near = 3.0 * float(np.median(e)) + 0.05
+    stage()
     cuts = _cut_loops(y, t0, p, near)
     loops = len(cuts) - 1
     if loops >= 1:  # second pass with the measured mean loop
@@ -225,24 +558,32 @@ def extract_cycle(x: np.ndarray, rate: float, name: str = "demo") -> CycleFit:
         raise InputError(f"{name}: only {len(x) / p_mean:.2f} periods recorded; record at least 1.5 (better 4+) loops")
     if loops < 1:
         raise InputError(f"{name}: no complete loop after the {t0 / rate:.2f} s transient; record more loops")
-    coef, rms, phase, use = _fit_loops(x, cuts, t0)
+    stage()
+    keep = None if len(x) <= _FIT_SAMPLES else np.random.default_rng(0).random(len(x)) < _FIT_SAMPLES / len(x)
+    coef, rms, phase, use = _fit_loops(x, cuts, t0, keep=keep)
     # The transient's tail and glitches show as outliers of the first fit: drop them and refit.
+    w = max(1, int(p_mean) // 10)
+    head = min(len(x), int(1.5 * p_mean) + w)
+    fitted = use if keep is None else use & keep
+    rows = fitted.copy()
+    rows[:head] |= use[:head]
     resid = np.full(len(x), np.nan)
-    resid[use] = np.linalg.norm(x[use] - cyc.evaluate(coef, phase[use]), axis=1)
-    med = np.nanmedian(resid)
+    resid[rows] = np.linalg.norm(x[rows] - cyc.evaluate(coef, phase[rows]), axis=1)
+    med = np.nanmedian(resid[fitted])
     bad = resid > 3.0 * med
     # Where the smoothed residual stays high in the first loops, the path is still settling in.
-    w = max(1, int(p_mean) // 10)
-    r_s = _forward_mean(np.where(np.isfinite(resid), resid, 1e6 * med), w)
+    r_s = _forward_mean(np.where(np.isfinite(resid[:head]), resid[:head], 1e6 * med), w)
     settled = np.flatnonzero(r_s[: int(1.5 * p_mean)] <= 2.0 * med)
     lead = int(settled[0]) if len(settled) else 0
     if lead > t0 + 1 and (len(x) - lead) / p_mean >= 1.0:
         t0 = lead
         cuts = _cut_loops(y, t0, p_mean, near)
         loops = len(cuts) - 1
+    stage()
     if loops >= 1:
-        coef, rms, phase, use = _fit_loops(x, cuts, t0, drop=bad)
+        coef, rms, phase, use = _fit_loops(x, cuts, t0, drop=bad, keep=keep)
         p_mean = float(np.mean(np.diff(cuts)))
+    stage()
     c = cyc.Cycle(coef=coef, period=p_mean / rate)
     size = cyc.size(c)
     return CycleFit(cycle=c, loops=loops, transient_s=t0 / rate, noise=rms / size, harmonics=cyc.n_harmonics(coef))
@@ -253,6 +594,7 @@ def check_planar_simple(c: cyc.Cycle, name: str = "demo", n: int = 512):
     pts = cyc.sample(c, n)
     a, b = pts, np.roll(pts, -1, axis=0)
     d = b - a
+    scale = max(cyc.size(pts), 1e-300)  # the parallel-segment test is relative: any units
 
     def cross(u, v):
         return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
@@ -267,7 +609,7 @@ def check_planar_simple(c: cyc.Cycle, name: str = "demo", n: int = 512):
     idx = np.arange(n)
     sep = np.abs(idx[:, None] - idx[None])
     sep = np.minimum(sep, n - sep)
-    hit = (np.abs(den) > 1e-15) & (s > 0) & (s < 1) & (u > 0) & (u < 1) & (sep > 1)
+    hit = (np.abs(den) > 1e-15 * scale**2) & (s > 0) & (s < 1) & (u > 0) & (u < 1) & (sep > 1)
     if hit.any():
         i, j = np.argwhere(hit)[0]
         pt = a[i] + s[i, j] * d[i]
