@@ -26,30 +26,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cpgjax import basin, cpg
+from cpgjax import basin, cpg, orbit
 from cpgjax import cycle as cyc
 from cpgjax.model import Model
-
-
-def normalised(model: Model) -> Model:
-    """The same CPG in normalised coordinates x = (q - center) / scale (same dynamics, unit scale)."""
-    p = model.params
-    center = np.asarray(p.center, float)
-    scale = np.asarray(p.scale, float)
-    coef = np.asarray(model.cycle.coef, float).copy()
-    coef[0] = coef[0] - center
-    coef = coef / scale
-    params = p.replace(center=jnp.zeros_like(p.center), scale=jnp.ones_like(p.scale))
-    return model._replace(params=params, cycle=model.cycle._replace(coef=coef))
-
-
-def orbital_error(model: Model, learned: np.ndarray) -> dict:
-    demo = cyc.sample(model.cycle, 2048)
-    size = cyc.size(model.cycle)
-    d_ld = cyc.polyline_distance(learned, demo)
-    d_dl = cyc.polyline_distance(demo, learned)
-    return {"orbital_nrmse": float(np.sqrt(np.mean(d_ld**2)) / size),
-            "hausdorff": float(max(d_ld.max(), d_dl.max()) / size)}
+from cpgjax.orbit import normalised, orbital_error  # noqa: F401 - general tools (the fit's too), part of the report's API
 
 
 def displaced_starts(model: Model, n: int, key, lo: float = 0.02, hi: float = 0.05) -> np.ndarray:
@@ -93,7 +73,7 @@ def _quantile(t: np.ndarray, q: float) -> float:
 
 def floquet(model: Model, q_star: np.ndarray, period: float, steps: int = 400) -> dict:
     dt = period / steps
-    params = basin.reference.as_f32(model.params)
+    params = orbit.as_f32(model.params)
 
     def flow(q):
         return jax.lax.fori_loop(0, steps, lambda _, x: cpg.step(params, x, dt, "rk4"), q)
@@ -112,8 +92,7 @@ def check(model: Model, *, grid: int = 48, n_tube: int = 1024, n_recovery: int =
     """The full limit-cycle report as a JSON-able dict."""
     key = jax.random.PRNGKey(seed)
     k_tube, k_box, k_rec = jax.random.split(key, 3)
-    learned = basin.reference_cycle(model)
-    period = basin.learned_period(model)
+    learned, period = basin.learned_cycle(model)
     model_n = normalised(model)
     rep = {"dim": model.dim, "base": model.base_name, "demo_period": model.period, "period": period,
            "period_error": abs(period - model.period) / model.period, "size": cyc.size(model.cycle)}

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cpgjax import cpg
-from cpgjax.basin.reference import as_f32
+from cpgjax.orbit import as_f32
 from cpgjax.errors import InputError
 
 MAX_STEPS = 10**8  # rollout steps per start that one simulate call takes

@@ -25,11 +25,12 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, PartitionSpec as P
 
-from cpgjax import cpg
+from cpgjax import cpg, orbit
 from cpgjax import cycle as cyc
 from cpgjax.basin import backends, fused, kernels, native
 from cpgjax.basin import reference as ref_mod
-from cpgjax.basin.reference import Polyline, as_f32, integrate
+from cpgjax.cpg import integrate
+from cpgjax.orbit import Polyline, as_f32
 from cpgjax.errors import InputError
 
 
@@ -70,12 +71,12 @@ def _one_start(field, method, plan: Plan):
             q, far = carry
             q = jax.lax.fori_loop(0, plan.every, lambda _, q: integrate(field, params, q, dt, method), q)
             # `<=` is False for NaN, so a diverged start counts as far.
-            far = jnp.where(ref_mod.distance(poly, q) <= tol, far, k)
+            far = jnp.where(orbit.distance(poly, q) <= tol, far, k)
             return q, far
 
-        far0 = jnp.where(ref_mod.distance(poly, q0) <= tol, -1, 0).astype(jnp.int32)
+        far0 = jnp.where(orbit.distance(poly, q0) <= tol, -1, 0).astype(jnp.int32)
         q, far = jax.lax.fori_loop(1, plan.n_ckpt + 1, seg, (q0, far0))
-        d, ph = ref_mod.nearest(poly, q)
+        d, ph = orbit.nearest(poly, q)
         return q, far, d, ph
 
     return run
@@ -208,7 +209,7 @@ def warm_up(model, n: int, **kw) -> None:
     kw.pop("progress", None)
     st = _setup(model, n, **kw)
     ring = np.stack([np.cos(np.linspace(0, 2 * np.pi, 64, endpoint=False))] * model.dim, 1)
-    poly = ref_mod.coarse_polyline(ring, st.tol_abs, max_points=32, pad_to=POLY_PAD)
+    poly = orbit.coarse_polyline(ring, st.tol_abs, max_points=32, pad_to=POLY_PAD)
     q0 = jnp.zeros((st.chunk, model.dim), jnp.float32)
     jax.block_until_ready(st.run(st.params, poly, jnp.float32(st.tol_abs), jnp.float32(st.dt), q0))
 
@@ -243,7 +244,7 @@ def sweep(model, starts, *, duration: float | None = None, dt: float | None = No
                 field=field, params=params, devices=devices, options=options)
     be, run, plan, chunk, dt, tol_abs, n_dev = st.backend, st.run, st.plan, st.chunk, st.dt, st.tol_abs, st.n_dev
     ref = ref_mod.reference_cycle(model, field=field, params=params)
-    poly = ref_mod.coarse_polyline(ref, tol_abs, pad_to=POLY_PAD if n <= SMALL_SWEEP else None)
+    poly = orbit.coarse_polyline(ref, tol_abs, pad_to=POLY_PAD if n <= SMALL_SWEEP else None)
     q_out = np.empty((n, model.dim), np.float32)
     far = np.empty(n, np.int32)
     dist = np.empty(n, np.float32)

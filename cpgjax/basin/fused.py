@@ -21,7 +21,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from cpgjax.basin import reference as ref_mod
+from cpgjax import orbit
 from cpgjax.maps import mlp
 
 TILE = 1024  # starts per in-cache tile on CPU (width 64: 256 KiB of activations)
@@ -165,7 +165,7 @@ def _xla_tile(fw, base, poly, tol, q0, method, plan, act, unroll):
 
 
 def finish(poly, q, far):
-    d, ph = jax.vmap(ref_mod.nearest, in_axes=(None, 0))(poly, q)
+    d, ph = jax.vmap(orbit.nearest, in_axes=(None, 0))(poly, q)
     return q, far, d, ph
 
 

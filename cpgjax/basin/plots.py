@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cpgjax import cpg
+from cpgjax import cpg, orbit
 from cpgjax import cycle as cyc
 from cpgjax.basin import reference as ref_mod
 from cpgjax.basin import starts as st
@@ -32,7 +32,7 @@ def _tracks(model, field, params, starts, duration, dt, method):
     @jax.jit
     def run(q0):
         def body(q, _):
-            q1 = ref_mod.integrate(field, params, q, dt, method)
+            q1 = cpg.integrate(field, params, q, dt, method)
             return q1, q1
         return jax.vmap(lambda q: jax.lax.scan(body, q, None, length=n)[1])(q0)
 
@@ -47,7 +47,7 @@ def plot_field(ax, model, *, box=None, grow: float = 0.5, density: float = 1.2, 
     if model.dim != 2:
         raise InputError(f"the field view needs a 2-D model (this one is {model.dim}-D)")
     field = cpg.vector_field if field is None else field
-    params = ref_mod.as_f32(model.params)
+    params = orbit.as_f32(model.params)
     b = st._box(model, grow, box)
     xs, ys = np.linspace(b[0, 0], b[1, 0], 48), np.linspace(b[0, 1], b[1, 1], 48)
     gx, gy = np.meshgrid(xs, ys)

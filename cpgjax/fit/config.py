@@ -1,0 +1,41 @@
+"""The fit's settings: one FitConfig, its defaults from ``default_config(**overrides)``."""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+
+class FitConfig(NamedTuple):
+    base: str = "hopf"  # base oscillator spec (built-in name, module or .py file)
+    width: int = 64  # hidden units in each of the two hidden layers of f1 and f2
+    steps: int = 3000  # Adam steps (fresh batch each)
+    batch: int = 1024  # samples per step
+    lr: float = 1e-2  # peak learning rate (warm-up, then cosine decay)
+    tau: float = 0.04  # offset decay time constant, fraction of the period
+    band: float = 0.12  # largest margin half-width, fraction of the cycle size
+    alpha: float = 0.45  # largest margin half-width, fraction of the local reach
+    rho_base: float = 0.3  # base margins at (1 -/+ rho_base) x the base cycle
+    outside: float = 2.5  # training zone beyond the margins, in half-widths
+    n_phase: int = 512  # band table resolution
+    base_steps_per_period: int = 200  # dt_base = base period / this
+    forward_weight: float = 30.0  # forward-map loss weight: a faithful f1 keeps f2 simple
+    aniso: bool = True  # N-D: a sample's tube half-width follows the reach along its own normal direction (False: the worst direction's)
+    # Closed-loop refinement, run only when a displaced-start check fails after the open-loop fit.
+    refine_steps: int = 450  # Adam steps through rollouts; 0 turns refinement (and its check) off
+    refine_short: int = 90  # steps of a first, short attempt where few starts fail (REFINE_SHORT_FROM); 0: none
+    refine_check: int = 200  # displaced starts (2-5 % of size) in the check that decides on refining
+    refine_batch: int = 128  # displaced starts rolled out per step
+    refine_lo: float = 0.02  # smallest start displacement, fraction of the cycle size
+    refine_hi: float = 0.06  # largest start displacement
+    refine_horizon: float = 0.5  # rollout length, periods
+    refine_dt: float = 0.04  # rollout step, fraction of the period
+    refine_method: str = "rk4"  # rollout integrator: "euler" or "rk4"
+    refine_tau: float = 0.15  # distance envelope d0 exp(-t / tau), fraction of the period
+    refine_floor: float = 0.002  # envelope floor, fraction of the cycle size
+    refine_lr: float = 1e-3  # peak learning rate of the refinement
+    refine_anchor: float = 0.3  # weight of on-cycle rollouts tracking the cycle in phase (keeps shape and speed)
+    refine_weight: float = 10.0  # weight of the open-loop tube-flow loss (keeps the cycle and period)
+    retries: int = 1  # full re-trainings (other initial maps) where the check still misses a target after refining
+
+
+def default_config(**overrides) -> FitConfig:
+    return FitConfig()._replace(**overrides)

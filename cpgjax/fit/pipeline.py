@@ -1,0 +1,150 @@
+"""The fit as a sequence of stages: prepare the tube, train, check and refine, retry, record."""
+from __future__ import annotations
+
+import time
+from typing import Callable, NamedTuple
+
+import jax
+import numpy as np
+
+from cpgjax import cycle as cyc
+from cpgjax import demonstration, margins, oscillators
+from cpgjax.errors import InputError
+from cpgjax.fit.acceptance import CheckRecord
+from cpgjax.fit.ahead import CompileAhead
+from cpgjax.fit.build import Fitted, model_builder, rescaled
+from cpgjax.fit.config import FitConfig, default_config
+from cpgjax.fit.refinement import LazyProgram, RefineRecord, refined
+from cpgjax.fit.training import train, train_program
+from cpgjax.fit.tube import Problem, build_problem, normalisation
+from cpgjax.model import Model
+
+
+class FitResult(NamedTuple):
+    model: Model
+    cycle_fit: demonstration.CycleFit
+    loss: float
+    seconds: float
+
+
+class Setup(NamedTuple):
+    """What every training of one fit shares."""
+
+    cycle: cyc.Cycle  # the demo cycle, demo units
+    problem: Problem  # band tables and loss scales, normalised units
+    make_model: Callable  # (maps, omega, meta) -> Model
+
+
+class Retries(NamedTuple):
+    """Where a retry ran: every fit's check and refinement, and which one was kept."""
+
+    fits: tuple  # (retry number, Fitted): 0 the first training, then each retry that gave a candidate
+    kept: int  # the kept fit's retry number
+
+    def to_json(self) -> dict:
+        fits = [{"retry": r, "check": f.check._asdict(), "refine": None if f.refine is None else f.refine.to_json()}
+                for r, f in self.fits]
+        return {"fits": fits, "kept": self.kept}
+
+
+class FitInfo(NamedTuple):
+    """The fit's settings and statistics: the model file's meta["info"], built once, at the end."""
+
+    config: dict  # FitConfig._asdict()
+    seed: int
+    loss: float  # the kept training's final loss
+    loops: int  # loops, transient_s, noise, harmonics: the demo cycle's extraction (demonstration.CycleFit)
+    transient_s: float
+    noise: float
+    harmonics: int
+    period_before_scaling: float  # the learned period (s) before the time scaling
+    refine: RefineRecord | None  # None where the check passed open-loop, or refinement is off
+    check: CheckRecord | None  # None where refinement (and with it the check) is off
+    retries: Retries | None
+
+    def to_json(self) -> dict:
+        d = self._asdict()
+        d["refine"] = None if self.refine is None else self.refine.to_json()
+        d["check"] = None if self.check is None else self.check._asdict()
+        d["retries"] = None if self.retries is None else self.retries.to_json()
+        return d
+
+
+def prepare(c: cyc.Cycle, cfg: FitConfig, name: str) -> Setup:
+    """Normalise the cycle, build its band and the base oscillator's tables."""
+    if c.coef.shape[1] == 2:
+        demonstration.check_planar_simple(c, name)
+    center, scale = normalisation(c.coef)
+    coef_n = c.coef.copy()
+    coef_n[0] = 0.0
+    coef_n = coef_n / scale
+    band = margins.build(coef_n, n=cfg.n_phase, band=cfg.band, alpha=cfg.alpha, name=name)
+    osc = oscillators.get(cfg.base)
+    base_params = osc.init()
+    t_base = osc.period(base_params)
+    dt_base = t_base / cfg.base_steps_per_period
+    contraction = 2 * np.pi / t_base  # extra B coordinates contract at the base's angular rate
+    pr = build_problem(band, osc, base_params, cfg, dt_base, contraction)
+    return Setup(c, pr, model_builder(c, band, osc, base_params, dt_base, contraction, center, scale))
+
+
+def trained(key, setup: Setup, cfg: FitConfig, program, name: str, ahead: CompileAhead | None = None) -> Fitted:
+    """Train the maps, build the CPG and scale its time so its period is the demo's."""
+    maps, loss = train(key, setup.problem, cfg, program)
+    if ahead is not None:
+        ahead.wait("period")
+    if not np.isfinite(loss):
+        raise InputError(f"{name}: training diverged (loss {loss}); try another --seed or a smaller learning rate")
+    model, t_learned = rescaled(setup.make_model(maps, 2 * np.pi / setup.cycle.period, {}), name)
+    return Fitted(model, maps, loss, t_learned)
+
+
+def retried(first: Fitted, key, setup: Setup, cfg: FitConfig, program, programs: LazyProgram,
+            name: str) -> tuple[Fitted, Retries | None]:
+    """Rarely the open-loop fit settles on a cycle that cuts a tight bend and the refinement does
+    not mend it: train again from other initial maps (cfg.retries times at most, while the check
+    still fails) and keep the better fit by the check."""
+    best, kept, fits = first, 0, [(0, first)]
+    for r in range(cfg.retries):
+        if best.check.passes():
+            break
+        k = jax.random.fold_in(key, 2 + r)
+        try:
+            cand = trained(k, setup, cfg, program, name)
+        except InputError:  # diverged, or no periodic orbit: no candidate from this retry
+            continue
+        cand = refined(cand, setup.problem, cfg, jax.random.fold_in(k, 1), name, programs)
+        fits.append((r + 1, cand))
+        if cand.check.score() > best.check.score():
+            best, kept = cand, r + 1
+    return best, Retries(tuple(fits), kept) if len(fits) > 1 else None
+
+
+def fit_cycle(cycle_fit: demonstration.CycleFit, rate: float, *, config: FitConfig | None = None, seed: int = 0,
+              name: str = "demo") -> FitResult:
+    """Fit the maps for an extracted cycle; returns a Model in the demo's units."""
+    cfg = config or default_config()
+    t0 = time.perf_counter()
+    setup = prepare(cycle_fit.cycle, cfg, name)
+    key = jax.random.PRNGKey(seed)
+    # What follows training (period, recovery check) compiles for the maps' shapes only: compile
+    # it on another thread while the maps train; leaving the block stops it, or lets it finish.
+    with CompileAhead(setup.problem, cfg, setup.make_model) as ahead:
+        program = train_program(setup.problem, cfg)
+        best, retries = trained(key, setup, cfg, program, name, ahead), None
+        if cfg.refine_steps > 0:
+            programs = LazyProgram(setup.problem, cfg)  # the refinement, compiled once where first needed
+            best = refined(best, setup.problem, cfg, jax.random.fold_in(key, 1), name, programs, ahead)
+            best, retries = retried(best, key, setup, cfg, program, programs, name)
+    info = FitInfo(cfg._asdict(), int(seed), best.loss, cycle_fit.loops, cycle_fit.transient_s, cycle_fit.noise,
+                   cycle_fit.harmonics, best.period_before_scaling, best.refine, best.check, retries)
+    meta = {"base": oscillators.describe(cfg.base), "rate": float(rate), "info": info.to_json()}
+    return FitResult(model=best.model._replace(meta=meta), cycle_fit=cycle_fit, loss=best.loss,
+                     seconds=time.perf_counter() - t0)
+
+
+def fit(demo: np.ndarray, rate: float, *, config: FitConfig | None = None, seed: int = 0, name: str = "demo") -> FitResult:
+    """Demo [T, D] sampled at ``rate`` Hz -> a CPG whose limit cycle is the demo's averaged loop."""
+    x = demonstration.validate(np.asarray(demo), name)
+    cf = demonstration.extract_cycle(x, rate, name)
+    return fit_cycle(cf, rate, config=config, seed=seed, name=name)

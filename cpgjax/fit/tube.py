@@ -1,0 +1,149 @@
+"""Tube data: the band tables and the margin-augmented batches (seed IV.B-C) drawn from them.
+
+The training data is drawn afresh every step from the band table
+(``cpgjax.margins``), in normalised coordinates, at phase phi and normal
+offset delta = N(phi) s (s scaled by the local half-width, u = s / width):
+
+- forward target (f1: S -> B): the base cycle at the same phase, moved
+  radially to the matching base margin, rho = rho_base * u (the inner and outer
+  margins in S land on the base margins rho = -/+ rho_base); for D > 2 the
+  other normal offsets land on B's extra contracting coordinates;
+- backward target (f2: stepped B point -> dq/dphase): the velocity of the
+  *tube flow* phi' = 1, s' = -s / tau, i.e.
+      c'(phi) (1 - delta.c''/|c'|^2) - delta / tau.
+  On the margins (|u| = 1) it crosses inward, so the band maps into itself
+  (Poincare-Bendixson) and an offset decays as exp(-t / tau); on the cycle
+  (u = 0) it is the demo's own velocity, so the period is the demo's. Beyond
+  the margins (1 < |u| <= 2.5, within the reach) the inward speed saturates.
+  For D > 2 the tube is as wide as each normal direction allows: a sample's
+  half-width is alpha x the reach along its own normal direction (capped at
+  ``band``), not the worst direction's, so a tight bend or a near pass of
+  another part of the cycle narrows the tube only on that side.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cpgjax import cycle as cyc
+from cpgjax import margins, oscillators
+from cpgjax.cpg import CPGParams
+from cpgjax.fit.config import FitConfig
+
+
+def normalisation(coef: np.ndarray):
+    """center = the cycle's mean, scale = per-joint half-range (floored at 5 % of the largest)."""
+    pts = cyc.evaluate(coef, 2 * np.pi * np.arange(512) / 512)
+    half = 0.5 * (pts.max(0) - pts.min(0))
+    scale = np.maximum(half, 0.05 * half.max())
+    return coef[0].copy(), scale
+
+
+class Tables(NamedTuple):
+    c: jax.Array  # [M, D] cycle samples at the table's phases
+    dc: jax.Array  # [M, D] c'(phi)
+    ddc: jax.Array  # [M, D] c''(phi)
+    frame: jax.Array  # [M, D, D-1] unit normals
+    w_in: jax.Array  # [M] inner margin half-width
+    w_out: jax.Array  # [M] outer margin half-width
+    u_in: jax.Array  # [M] how far (in half-widths) the inside training zone reaches
+    u_out: jax.Array  # [M] the same outside
+    base_rho: jax.Array  # [L] rho levels of the base table
+    base_pts: jax.Array  # [M, L, 2] base margins at those levels
+    size: float  # bounding-box diagonal of the cycle
+    obstacles: jax.Array  # [M, K, D-1] bisector planes of the directional reach (margins.directional_obstacles)
+
+
+def build_tables(band: margins.Band, osc, base_params, cfg: FitConfig) -> Tables:
+    rho_max = cfg.rho_base * cfg.outside
+    levels = np.linspace(-rho_max, rho_max, 15)
+    pts = np.stack([oscillators.margin(osc, base_params, band.phase, r) for r in levels], axis=1)
+    u_in = np.clip(0.9 * band.reach_in / band.inner, 1.0, cfg.outside)
+    u_out = np.clip(0.9 * band.reach_out / band.outer, 1.0, cfg.outside)
+    f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
+    return Tables(f32(band.c), f32(band.dc), f32(band.ddc), f32(band.frame), f32(band.inner), f32(band.outer),
+                  f32(u_in), f32(u_out), f32(levels), f32(pts), float(np.linalg.norm(band.c.max(0) - band.c.min(0))),
+                  f32(band.obstacles))
+
+
+def sample(key, tb: Tables, n: int, cfg: FitConfig, base_radius: float):
+    """One batch (x, forward target, backward target) from the tube flow."""
+    m, d = tb.c.shape
+    k_i, k_kind, k_u, k_dir, k_far = jax.random.split(key, 5)
+    i = jax.random.randint(k_i, (n,), 0, m)
+    kind = jax.random.uniform(k_kind, (n,))
+    on_cycle, outside = kind < 0.25, kind > 0.8
+    if d == 2:
+        u = jax.random.uniform(k_u, (n,), minval=-1.0, maxval=1.0)
+        far = jax.random.uniform(k_far, (n,))
+        u_far = jnp.where(u > 0, 1.0 + far * (tb.u_out[i] - 1.0), -(1.0 + far * (tb.u_in[i] - 1.0)))
+        u = jnp.where(on_cycle, 0.0, jnp.where(outside, u_far, u))
+        width = jnp.where(u > 0, tb.w_out[i], tb.w_in[i])
+        s = (u * width)[:, None]  # [n, 1]
+        uvec = u[:, None]
+        umag = jnp.abs(u)
+    else:
+        nu = jax.random.normal(k_dir, (n, d - 1))
+        nu = nu / jnp.linalg.norm(nu, axis=1, keepdims=True)
+        r = jax.random.uniform(k_u, (n,))
+        if cfg.aniso:  # as the 2-D band: alpha x the reach along this normal, capped; zone within 0.9 x the reach
+            reach = margins.directional_reach(tb.obstacles[i], nu, xp=jnp)
+            width = jnp.minimum(cfg.band * tb.size, cfg.alpha * reach)
+            zone = jnp.clip(0.9 * reach / width, 1.0, cfg.outside)
+        else:
+            width, zone = tb.w_out[i], tb.u_out[i]
+        far = 1.0 + jax.random.uniform(k_far, (n,)) * (zone - 1.0)
+        r = jnp.where(on_cycle, 0.0, jnp.where(outside, far, r))
+        uvec = nu * r[:, None]
+        umag = r
+        s = uvec * width[:, None]
+    delta = jnp.einsum("ndk,nk->nd", tb.frame[i], s)
+    x = tb.c[i] + delta
+    dc, ddc = tb.dc[i], tb.ddc[i]
+    g = jnp.clip(1.0 - jnp.sum(delta * ddc, 1) / jnp.sum(dc * dc, 1), 0.25, 2.0)
+    tau_phase = 2 * np.pi * cfg.tau
+    v = dc * g[:, None] - delta / (tau_phase * jnp.maximum(1.0, umag)[:, None])
+    rho = cfg.rho_base * uvec[:, 0]
+    lv = tb.base_rho
+    pos = jnp.clip((rho - lv[0]) / (lv[1] - lv[0]), 0.0, len(lv) - 1.000001)
+    j = jnp.floor(pos).astype(jnp.int32)
+    f = (pos - j)[:, None]
+    plane = tb.base_pts[i, j] * (1 - f) + tb.base_pts[i, j + 1] * f
+    extra = cfg.rho_base * base_radius * uvec[:, 1:]
+    p = jnp.concatenate([plane, extra], axis=1)
+    return x, p, v
+
+
+def displaced(key, tb: Tables, n: int, lo: float, hi: float):
+    """n starts c(phi) + N(phi) nu * a: random table phase, unit normal direction nu, a in [lo, hi] (normalised units)."""
+    m, d = tb.c.shape
+    k_i, k_a, k_dir = jax.random.split(key, 3)
+    i = jax.random.randint(k_i, (n,), 0, m)
+    a = jax.random.uniform(k_a, (n,), minval=lo, maxval=hi)
+    nu = jax.random.normal(k_dir, (n, d - 1))
+    nu = nu / jnp.linalg.norm(nu, axis=1, keepdims=True)
+    return tb.c[i] + a[:, None] * jnp.einsum("ndk,nk->nd", tb.frame[i], nu)
+
+
+class Problem(NamedTuple):
+    """What the open-loop and closed-loop losses share (normalised coordinates, phase time)."""
+
+    tb: Tables
+    proto: CPGParams  # the CPG with omega = 1, unit scale; forward/backward replaced per step
+    base_radius: float  # RMS radius of the base cycle: forward-loss scale
+    v_scale: float  # mean |c'|^2: backward-loss scale
+    size: float  # bounding-box diagonal of the cycle
+
+
+def build_problem(band: margins.Band, osc, base_params, cfg: FitConfig, dt_base: float, contraction: float) -> Problem:
+    d = band.c.shape[1]
+    tb = build_tables(band, osc, base_params, cfg)
+    base_radius = float(np.sqrt(np.mean(np.sum(np.asarray(tb.base_pts[:, len(tb.base_rho) // 2]) ** 2, -1))))
+    v_scale = float(np.mean(np.sum(band.dc**2, 1)))
+    proto = CPGParams(forward=None, backward=None, base_params=base_params, omega=jnp.float32(1.0),
+                      dt_base=jnp.float32(dt_base), contraction=jnp.float32(contraction),
+                      center=jnp.zeros(d), scale=jnp.ones(d), base=osc)
+    return Problem(tb, proto, base_radius, v_scale, tb.size)
