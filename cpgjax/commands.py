@@ -12,14 +12,28 @@ from cpgjax.errors import InputError
 from cpgjax.simulate import simulate
 
 
-def cmd_fit(args) -> int:
-    from cpgjax import demonstration, fit, model as model_io
+DEFAULT_RATE = 100.0  # Hz, where neither --rate nor a time column says
 
-    from cpgjax import oscillators
+
+def demo_rate(rec, given: str | None, path: str) -> float:
+    """The demo's sampling rate: --rate, or its time column's; both, they must agree (within 1 %)."""
+    if given is None:
+        return rec.rate if rec.rate is not None else DEFAULT_RATE
+    rate = positive("--rate")(given)
+    if rec.rate is not None and abs(rate - rec.rate) > 0.01 * rec.rate:
+        raise InputError(f"--rate {rate:g} Hz disagrees with the time column of {path!r} ({rec.rate:.6g} Hz, {rec.source}); "
+                         "drop --rate to use the time column, or fix the recording")
+    return rate
+
+
+def cmd_fit(args) -> int:
+    from cpgjax import demonstration, fit, oscillators
+    from cpgjax import model as model_io
 
     files.check_output(args.out, "model", inputs=(args.demo, args.base), suffixes=(".npz",))
-    rate = positive("--rate")(args.rate)
-    data = demonstration.load(args.demo)
+    rec = demonstration.read(args.demo)
+    rate = demo_rate(rec, args.rate, args.demo)
+    data = rec.data
     if not 4 <= args.width <= 1024 or not 1 <= args.steps <= 10**6:
         raise InputError("--width must be 4 .. 1024 and --steps 1 .. 1000000")
     cfg = fit.default_config(base=args.base, width=args.width, steps=args.steps)
@@ -29,6 +43,8 @@ def cmd_fit(args) -> int:
         oscillators.trust(args.base)  # the user ran this exact source: opening its models may run it again
     model_io.save(args.out, res.model)
     cf = res.cycle_fit
+    if rec.rate is not None:
+        print(f"time column: {rate:.6g} Hz ({rec.source})")
     print(f"fitted {res.model.dim}-D CPG ({args.base} base) to {args.demo}: period {res.model.period:.4f} s from "
           f"{cf.loops} loops ({cf.transient_s:.2f} s transient dropped, noise {cf.noise:.2%} of size, "
           f"{cf.harmonics} harmonics), loss {res.loss:.4g}, {res.seconds:.1f} s")
@@ -120,7 +136,7 @@ def register(sub) -> None:
     p = sub.add_parser("fit", help="learn a CPG from a periodic demonstration (.npy/.csv, [T, D])")
     p.add_argument("demo", help="demo file, .npy or .csv of shape [T, D] (D >= 2), rows uniformly sampled")
     p.add_argument("--out", required=True, help="model file to write (.npz)")
-    p.add_argument("--rate", default="100", help="sampling rate of the demo in Hz (default 100)")
+    p.add_argument("--rate", default=None, help="sampling rate of the demo in Hz (default: the demo's time column if it has one, else 100)")
     p.add_argument("--base", default="hopf", help="base oscillator: hopf, vanderpol, a module or a .py file (default hopf)")
     p.add_argument("--seed", type=seed_arg, default=0, help="random seed of the map initialisation and training batches (0 .. 2^32-1)")
     p.add_argument("--width", type=int, default=64, help="hidden units per layer of f1 and f2 (default 64)")

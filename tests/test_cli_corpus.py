@@ -325,3 +325,22 @@ def test_usage_errors_are_one_line(capsys):
     for argv in ([], ["bogus"], ["fit"], ["basin", "m.npz", "--grid", "x"]):
         rc, _, err = run(capsys, *argv)
         one_line_error(rc, err)
+
+
+def test_time_column_rate(corpus, capsys):
+    """A time column sets the rate; an explicit --rate that disagrees with it is refused before any fit."""
+    from cpgjax import demonstration
+    from cpgjax.commands import demo_rate
+
+    t = np.arange(600) / 50.0
+    path = corpus / "timed.csv"
+    with open(path, "w") as f:
+        f.write("t,x,y\n")
+        np.savetxt(f, np.column_stack([t, np.cos(2 * np.pi * t / 2), np.sin(2 * np.pi * t / 2)]), delimiter=",")
+    rec = demonstration.read(str(path))
+    assert rec.data.shape == (600, 2) and abs(demo_rate(rec, None, str(path)) - 50.0) < 1e-9
+    assert demo_rate(rec, "50.2", str(path)) == 50.2  # within 1 %
+    before = snapshot(corpus)
+    rc, _, err = run(capsys, "fit", path, "--out", corpus / "m.npz", "--rate", 100)
+    assert "disagrees with the time column" in one_line_error(rc, err)
+    assert snapshot(corpus) == before
