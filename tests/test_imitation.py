@@ -272,7 +272,7 @@ def test_two_markers_projected_and_detected(both_envs):
 
     _, env, _ = both_envs
     m = env.mj_model
-    protos = pl.prototypes_of(env, _both())
+    protos = pl.prototypes_of(env, _both().colour_samples)
     assert len(protos) == 2 and protos[0][0] > 2 * protos[0][2] and protos[1][2] > 2 * protos[1][0]  # red, then blue
     d = menv.mj_reset_to(env, np.asarray(env.commands(np.array([0.05, 0.15, 0.09, 0.08]))))
     rng = np.random.default_rng(5)
@@ -304,7 +304,7 @@ def test_left_only_puppet_hides_the_right_sticker(both_envs):
     from cpgjax.vision import marker
 
     _, env2, _ = both_envs
-    blue = pl.prototypes_of(env2, _both())[1]
+    blue = pl.prototypes_of(env2, _both().colour_samples)[1]
     command = np.array([0.06, 0.15, 0.06, 0.15])
     d2 = menv.mj_reset_to(env2, np.asarray(env2.commands(command)))
     assert marker.detect(puppet.render(env2.mj_model, d2), blue) is not None
@@ -332,7 +332,7 @@ def test_track_and_fill_two_markers(tmp_path):
     v = tmp_path / "two.mp4"
     _write_video(v, frames)
     protos = [np.array([217.0, 13, 13]), np.array([13.0, 38, 230])]
-    uv = pl.track(str(v), protos, (640, 480), _both(), "two markers")
+    uv = pl.track(str(v), protos, (640, 480), "two markers", show_progress=False)
     assert uv.shape == (20, 4)
     assert np.isnan(uv[4:6, 2:]).all() and np.isfinite(uv[:, :2]).all()
     assert np.abs(uv[:, 0] - (400 + 3 * np.arange(20))).max() < 1.5 and np.abs(uv[~np.isnan(uv[:, 2]), 3] - 210).max() < 1.5
