@@ -66,7 +66,7 @@ class CycleFit(NamedTuple):
 class Recording(NamedTuple):
     data: np.ndarray  # [T, D] validated float64 joint samples: time column removed, uniform time steps
     rate: float | None  # samples per second implied by a time column; None without one (or a bare sample index)
-    source: str  # where ``rate`` (and any resampling) came from, for messages; "" without a time column
+    source: str  # the time column and any resampling, for messages: "column 't'", "column 't', resampled to ..."; ""
 
 
 def read(path: str) -> Recording:
@@ -270,13 +270,13 @@ def _split_time(arr, names, lines, path):
     if arr.ndim != 2 or arr.shape[1] < 2 or arr.dtype.kind not in "fiu" or arr.shape[0] < 3:
         return arr, None, ""
     cols = [(j, k, f"column {nm!r}") for j, nm in enumerate(names or []) if (k := _column_kind(nm))]
-    named = bool(cols)
     if not cols:
         c0 = arr[:, 0].astype(float)
         if np.all(np.diff(c0) > 0):
             counter = bool(np.all(c0 == np.round(c0)) and np.median(np.diff(c0)) == 1)
             first = f"column {names[0]!r}" if names and names[0] else "the first column"
-            cols = [(0, "index" if counter else "s", f"{first} (strictly increasing)")]
+            what = "counting up by 1: a sample index, no rate" if counter else "strictly increasing, read as seconds"
+            cols = [(0, "index" if counter else "s", f"{first} ({what})")]
     if not cols:
         return arr, None, ""
 
@@ -317,10 +317,8 @@ def _split_time(arr, names, lines, path):
         data = np.stack([np.interp(tu, tc, data[:, c]) for c in range(data.shape[1])], axis=1)
         note = f", resampled to uniform {step:.4g}{unit} steps ({why})"
     rate = None if kind == "index" else 1.0 / (step * (1e-3 if kind == "ms" else 1.0))
-    what = "a sample index, no rate" if kind == "index" else f"{rate:.6g} Hz"
-    if not named and kind != "index":
-        what += ", read as seconds"
-    return data, rate, f"{dropped} ({what}){note}"
+    index = " (a sample index: no rate)" if kind == "index" and "sample index" not in dropped else ""
+    return data, rate, f"{dropped}{index}{note}"
 
 
 def validate(data: np.ndarray, name: str = "demo") -> np.ndarray:
