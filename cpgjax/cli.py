@@ -18,6 +18,7 @@ COMMAND_MODULES = (
     "cpgjax.basin.cli",
     "cpgjax.hardware.cli",
     "cpgjax.imitation.cli",
+    "cpgjax.bench.cli",
 )
 
 
