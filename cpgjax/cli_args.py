@@ -2,10 +2,10 @@
 from __future__ import annotations
 
 import argparse
-import json
 
 import numpy as np
 
+from cpgjax import files
 from cpgjax.errors import InputError
 
 
@@ -50,16 +50,8 @@ def open_model(args, attr: str = "model"):
 
 
 def dump_json(obj) -> str:
-    """Strict JSON (no NaN/Infinity tokens): non-finite numbers become null."""
-    def clean(v):
-        if isinstance(v, float) and not np.isfinite(v):
-            return None
-        if isinstance(v, dict):
-            return {k: clean(x) for k, x in v.items()}
-        if isinstance(v, (list, tuple)):
-            return [clean(x) for x in v]
-        return v
-    return json.dumps(clean(obj), indent=2, allow_nan=False)
+    """Strict JSON for the terminal (see :func:`cpgjax.files.strict_json`), indented."""
+    return files.strict_json(obj, indent=2)
 
 
 def memory_arg(text: str) -> int:

@@ -14,6 +14,8 @@ file, or one of the command's own inputs is refused in one line.
 from __future__ import annotations
 
 import contextlib
+import json
+import math
 import os
 import tempfile
 from typing import Iterable, Iterator
@@ -126,6 +128,21 @@ def atomic_open(path: str, mode: str = "wb", encoding: str | None = None):
             yield f
             f.flush()
             os.fsync(f.fileno())
+
+
+def _finite_or_none(v):
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _finite_or_none(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_finite_or_none(x) for x in v]
+    return v
+
+
+def strict_json(obj, **kwargs) -> str:
+    """JSON any parser reads (no NaN/Infinity tokens): a non-finite number becomes null."""
+    return json.dumps(_finite_or_none(obj), allow_nan=False, **kwargs)
 
 
 def write_text(path: str, text: str) -> None:

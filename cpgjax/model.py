@@ -33,7 +33,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from cpgjax import oscillators
+from cpgjax import files, oscillators
 from cpgjax.cpg import CPGParams
 from cpgjax.cycle import Cycle
 from cpgjax.errors import InputError
@@ -84,14 +84,12 @@ def _unflat(arrays, prefix):
 
 
 def save(path: str, model: Model) -> None:
-    """Write the model atomically (see :mod:`cpgjax.files`)."""
-    from cpgjax import files
-
+    """Write the model atomically (see :mod:`cpgjax.files`); its metadata as strict JSON (inf/nan -> null)."""
     p = model.params
     meta = dict(model.meta)
     meta.update(format=FORMAT, version=VERSION, dim=model.dim, period=model.period,
                 base_params={k: float(v) for k, v in p.base_params._asdict().items()})
-    arrays: dict[str, np.ndarray] = {"meta.json": np.frombuffer(json.dumps(meta, allow_nan=False).encode(), np.uint8)}
+    arrays: dict[str, np.ndarray] = {"meta.json": np.frombuffer(files.strict_json(meta).encode(), np.uint8)}
     for name in ("omega", "dt_base", "contraction", "center", "scale"):
         arrays[f"params/{name}"] = np.asarray(getattr(p, name), np.float32)
     _flat("forward", p.forward, arrays)

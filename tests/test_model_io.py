@@ -74,3 +74,15 @@ def test_save_is_atomic(small_model_2d, tmp_path, monkeypatch):
         model_io.save(str(path), small_model_2d)
     assert path.read_bytes() == before  # the old model survives a failed save
     assert [p.name for p in tmp_path.iterdir()] == ["m.npz"]  # no temporary left behind
+
+
+def test_non_finite_fit_info_saves_as_null(tmp_path):
+    """A fit whose check left starts behind records an infinite recovery median: the model still saves
+    (strict JSON, null) and loads."""
+    from cpgjax.basin.testing import circle_model
+
+    m = circle_model(2, width=16)
+    m = m._replace(meta={**m.meta, "info": {"check": {"median": float("inf"), "recovered": 0.46, "gap": float("nan")}}})
+    model_io.save(str(tmp_path / "m.npz"), m)
+    back = model_io.load(str(tmp_path / "m.npz"))
+    assert back.meta["info"]["check"] == {"median": None, "recovered": 0.46, "gap": None}
