@@ -10,6 +10,9 @@ import os as _os
 # imported, so choose EGL (GPU, or Mesa's software rasteriser) before any submodule imports it,
 # unless the user chose otherwise.
 _os.environ.setdefault("MUJOCO_GL", "egl")
+# A video FFmpeg cannot read is reported by cpgjax in one line; FFmpeg's own log lines on stderr
+# ("moov atom not found") would make that two. Quiet unless the user asked for FFmpeg's logs.
+_os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
 
 from cpgjax.cpg import CPGParams, rollout, step, vector_field
 from cpgjax.errors import InputError

@@ -3,8 +3,13 @@ from __future__ import annotations
 
 import os
 
-import numpy as np
-import pytest
+# One BLAS thread per test worker: `pytest -n 2` on 2 cores already fills them, and oversubscribed
+# OpenBLAS threads made the demo extraction's least squares ~15x slower on a loaded host.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
 
 IFLOW = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data", "iflow")
 

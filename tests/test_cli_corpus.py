@@ -344,3 +344,40 @@ def test_time_column_rate(corpus, capsys):
     rc, _, err = run(capsys, "fit", path, "--out", corpus / "m.npz", "--rate", 100)
     assert "disagrees with the time column" in one_line_error(rc, err)
     assert snapshot(corpus) == before
+
+
+def test_every_command_over_bad_inputs(corpus, capsys, tmp_path):
+    """Each command, fed missing, empty, random-byte, wrong-kind and folder inputs: one line, exit 2, nothing changed."""
+    junk = corpus / "junk.bin"
+    junk.write_bytes(os.urandom(3000))
+    (corpus / "empty.csv").write_text("")
+    (corpus / "video.mp4").write_bytes(os.urandom(3000))
+    (corpus / "osc.py").write_text("x = 1\n")
+    (corpus / "cal.toml").write_bytes("[servo]\nname = 'caf\xe9'\n".encode("latin-1"))
+    np.save(corpus / "demo.npy", np.stack([np.cos(np.linspace(0, 30, 900)), np.sin(np.linspace(0, 30, 900))], 1))
+    missing, folder, good, x0 = corpus / "missing.npz", corpus / "folder.npz", corpus / "good.npz", corpus / "x0.npy"
+    out = ["--out", corpus / "out.npz"]
+    cases = [
+        ["fit", missing, *out], ["fit", junk, *out], ["fit", corpus / "empty.csv", *out], ["fit", folder, *out],
+        ["fit", corpus / "demo.npy", *out, "--rate", "-3"], ["fit", corpus / "demo.npy", *out, "--base", corpus / "osc.py"],
+        ["fit", corpus / "demo.npy", *out, "--width", "2"],
+        ["simulate", good, "--x0", junk, "--duration", 1, "--dt", 0.01, "--out", corpus / "t.npy"],
+        ["simulate", good, "--x0", x0, "--duration", "inf", "--dt", 0.01, "--out", corpus / "t.npy"],
+        ["simulate", good, "--x0", x0, "--duration", 1, "--dt", "nan", "--out", corpus / "t.npy"],
+        ["check", missing], ["check", junk], ["check", good, "--grid", 2],
+        ["basin", missing], ["basin", good, "--tube", "-1"], ["basin", good, "--chunk", 0], ["basin", good, "--dt", "0"],
+        ["trust-base", missing], ["trust-base", corpus / "osc.py"],
+        ["calibrate"], ["calibrate", "--template", good], ["calibrate", "--template", junk, "--out", corpus / "c.toml"],
+        ["stream", good, "--device", "nowhere", "--calibration", corpus / "cal.toml"],
+        ["stream", good, "--device", "maestro:/dev/nonexistent", "--calibration", corpus / "cal.toml", "--dry-run"],
+        ["stream", good, "--device", "maestro:/dev/null", "--calibration", missing, "--dry-run"],
+        ["imitate", missing, "--out", tmp_path / "im"], ["imitate", corpus / "video.mp4", "--out", corpus / "good.npz"],
+        ["mentor", "--out", corpus / "m.avi"], ["mentor", "--out", tmp_path / "nowhere" / "m.mp4"],
+        ["mentor", "--out", corpus / "m.mp4", "--path", junk], ["mentor", "--out", corpus / "m.mp4", "--period", "-1"],
+        ["demo", "--out", corpus / "good.npz"],
+    ]
+    before = snapshot(corpus)
+    for argv in cases:
+        rc, _, err = run(capsys, *argv)
+        one_line_error(rc, err)
+        assert snapshot(corpus) == before, argv

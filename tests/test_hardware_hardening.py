@@ -32,8 +32,10 @@ from cpgjax.hardware import demo, emulator, streamer
 
 LATE_S = 0.050  # lateness allowed at the end of a run on a loaded host (see module docstring)
 # What streamer.run does before the first tick (gc.collect of a process holding JAX, the first
-# CPG step, the handshake): ~10 ms idle, up to ~0.1 s seen at load average 5 on 2 cores.
-STARTUP_S = 0.5
+# CPG step, the handshake): ~10 ms idle, up to ~0.1 s seen at load average 5 on 2 cores, and over
+# 1 s in a test worker that holds the whole suite's compiled programs. Not what these tests bound:
+# the stop tests below time from the stop request, the duration tests from the first tick.
+STARTUP_S = 5.0
 STOP_S = 0.100  # a signal must take effect within this (the brief's bound)
 
 
@@ -211,14 +213,19 @@ def test_stop_request_takes_effect_within_100_ms_at_any_rate(files, rate, step_s
     m = demo.toy_model(2)
     cal = calib.load(files["maestro"])
     stop = streamer.Stop()
-    threading.Timer(0.6, stop.request, args=("test stop",)).start()
-    t = time.monotonic()
+
+    def on_tick(k, q):  # once moving, ask for a stop 0.1 s later: mid-tick at 2 Hz, mid-catch-up at 1000 Hz
+        if not hasattr(on_tick, "timer"):
+            on_tick.timer = threading.Timer(0.1, stop.request, args=("test stop",))
+            on_tick.timer.start()
+
     res = streamer.run(m, cal, streamer.DryPort(), streamer.StreamConfig(rate=rate, duration=30.0), stop=stop,
-                       stepper=slow_stepper(step_s), warn=lambda line: None)
+                       stepper=slow_stepper(step_s), on_tick=on_tick, warn=lambda line: None)
+    done = time.monotonic()
     assert res.reason == "test stop" and res.code == 0 and res.released
     assert res.telemetry.stop_latency_s is not None and res.telemetry.stop_latency_s <= STOP_S
     assert res.telemetry.ramp_s <= max_ramp_s(files["maestro"]) + 1.0 / rate + LATE_S
-    assert time.monotonic() - t < STARTUP_S + 0.6 + STOP_S + max_ramp_s(files["maestro"]) + 1.0 / rate + LATE_S
+    assert done - stop.at < STOP_S + max_ramp_s(files["maestro"]) + 1.0 / rate + LATE_S
 
 
 def test_a_stop_during_the_start_handshake_starts_nothing(files):
@@ -228,16 +235,23 @@ def test_a_stop_during_the_start_handshake_starts_nothing(files):
     stop = streamer.Stop()
     with emulator.MaestroEmulator() as dev:
         dev.go_silent()
-        threading.Timer(0.2, stop.request, args=("SIGTERM",)).start()
+
+        def stop_once_asked():  # the request comes while the streamer waits for the handshake's reply
+            end = time.monotonic() + 30
+            while dev.commands < 1 and time.monotonic() < end:
+                time.sleep(0.005)
+            time.sleep(0.1)
+            stop.request("SIGTERM")
+
+        threading.Thread(target=stop_once_asked, daemon=True).start()
         port = hcli.open_port(dev.port, 115200)
-        t = time.monotonic()
         res = streamer.run(demo.toy_model(2), cal, port, streamer.StreamConfig(rate=200), stop=stop, stepper=slow_stepper(0))
-        took = time.monotonic() - t
+        done = time.monotonic()
         port.close()
         time.sleep(0.05)
         assert dev.target_packets == 1 and dev.released  # only the release
     assert res.reason == "SIGTERM" and res.code == 143 and res.released and res.telemetry.ticks == 0
-    assert took < 0.2 + STOP_S + LATE_S  # not the 20 s reply timeout
+    assert done - stop.at < STOP_S + LATE_S  # from the request: not the 20 s reply timeout
     strict_loads(json.dumps(res.telemetry.summary(), allow_nan=False))
 
 
