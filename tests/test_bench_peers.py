@@ -247,21 +247,18 @@ def test_cli_refuses_bad_outputs_and_arguments(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_quick_suite_end_to_end(tmp_path):
-    """`cpgjax bench peers --quick` plus a user CSV: every file written, every method recorded (a number or a
-    refusal), the report built from results.json. About 2-3 minutes on 2 CPU cores."""
+    """`cpgjax bench peers --quick`: every file written, every method recorded (a number or a refusal), the report
+    built from results.json. About 2 minutes on 2 CPU cores (116 s measured, another job running beside it)."""
     pytest.importorskip("pydmps")
     pytest.importorskip("similaritymeasures")
-    from cpgjax import shapes
+    from cpgjax.bench import report
     from cpgjax.cli import main
 
-    user = tmp_path / "my loop.csv"
-    x = shapes.make_demo("ellipse", loops=4, noise=0.005, seed=5)
-    np.savetxt(user, x, delimiter=",", header="a,b", comments="")
     out = tmp_path / "out"
-    assert main(["bench", "peers", "--quick", "--no-progress", "--out", str(out), str(user)]) == 0
+    assert main(["bench", "peers", "--quick", "--no-progress", "--out", str(out)]) == 0
     res = json.loads((out / "results.json").read_text())
     names = [d["name"] for d in res["demos"]]
-    assert len(names) == 4 and names[0] == "heart" and names[-1] == "my_loop"
+    assert len(names) == 3 and names[0] == "heart"
     for d in res["demos"]:
         assert set(d["methods"]) >= {"cpgjax_hopf", "dmp_50", "dmp_100", "dmp_200", "afo_10", "afo_20"}
         for m in d["methods"].values():
@@ -270,10 +267,28 @@ def test_quick_suite_end_to_end(tmp_path):
     heart = res["demos"][0]["methods"]
     assert heart["cpgjax_hopf"]["nrmse"] < 0.005 and heart["cpgjax_hopf"]["recovery"]["all_returned"]
     assert "cpgjax_vdp" in heart and heart["cpgjax_hopf"]["extra"]["basin"]["converged_fraction"] > 0.9
+    assert heart["cpgjax_hopf"]["extra"]["same_reference"]  # fit.fit's cycle is the one everybody is judged by
     for k in ("dmp_50", "dmp_100", "dmp_200"):
         assert heart[k]["recovery"]["all_returned"]  # a clocked DMP returns to its trajectory
     text = (out / "report.md").read_text()
     assert "## Headline" in text and "AFO pool (our reference implementation of Righetti & Ijspeert 2006)" in text
-    from cpgjax.bench import report
-
     assert report.render(res) == text  # every number in the report comes from results.json
+
+
+@pytest.mark.slow
+def test_user_demo_alone(tmp_path):
+    """A user's CSV (header, no time column) with --no-suite: both cpgjax bases run on it."""
+    pytest.importorskip("pydmps")
+    pytest.importorskip("similaritymeasures")
+    from cpgjax import shapes
+    from cpgjax.cli import main
+
+    user = tmp_path / "my loop.csv"
+    np.savetxt(user, shapes.make_demo("ellipse", loops=4, noise=0.005, seed=5), delimiter=",", header="a,b", comments="")
+    out = tmp_path / "out"
+    assert main(["bench", "peers", "--no-suite", "--no-figures", "--no-progress", "--out", str(out), str(user)]) == 0
+    res = json.loads((out / "results.json").read_text())
+    (d,) = res["demos"]
+    assert d["name"] == "my_loop" and d["source"] == "user" and d["rate"] == 100.0
+    assert {"cpgjax_hopf", "cpgjax_vdp"} <= set(d["methods"]) and not (out / "figures").exists()
+    assert d["methods"]["cpgjax_hopf"]["nrmse"] < 0.005

@@ -39,7 +39,10 @@ Learning runs over the recording and then over its post-transient whole periods 
 (``passes`` x); the signal is linearly interpolated between samples and the system integrated by
 RK4 in one ``jax.lax.scan``. Free run: the learned omega, alpha, phi, alpha0 frozen, eps = eta = 0,
 the phase coupling kept. The output Q has no feedback from a joint state: a perturbation of the
-output is a perturbation of the oscillators' x (spread over the pool, see ``push``).
+output is a perturbation of the oscillators' x (spread over the pool, see ``push``). The amplitudes
+relax back (gamma), but the phase coupling, a near-constant push on x' while the phases are locked,
+averages out over a cycle to first order: in our runs a push leaves the oscillators' relative phases,
+and so the waveform, shifted (``cpgjax bench peers`` measures it: no AFO row returns).
 """
 from __future__ import annotations
 

@@ -208,7 +208,10 @@ def one_core():
                 os.sched_setaffinity(t, a)
 
 
-def _timed_rate(run, steps: int, repeats: int = 3) -> float:
+RATE_STEPS = 4000  # steps of the timed rollouts
+
+
+def _timed_rate(run, steps: int, repeats: int = 5) -> float:
     run()  # compile / warm
     best = np.inf
     with one_core():
@@ -238,7 +241,7 @@ def run_cpgjax(demo: Demo, cf, base: str, seed: int) -> Reproduction:
         return np.asarray(_cpg_batch(steps)(params, q0, jnp.float32(dt)), float)
 
     q0 = jnp.asarray(cycle[0], jnp.float32)
-    rate = _timed_rate(lambda: jax.block_until_ready(_cpg_one(params, q0, jnp.float32(dt))), 2000)
+    rate = _timed_rate(lambda: jax.block_until_ready(_cpg_one(params, q0, jnp.float32(dt))), RATE_STEPS)
     info = model.meta.get("info", {})
     same = bool(np.allclose(np.asarray(res.cycle_fit.cycle.coef), np.asarray(cf.cycle.coef), atol=1e-12)
                 if np.shape(res.cycle_fit.cycle.coef) == np.shape(cf.cycle.coef) else False)
@@ -253,7 +256,7 @@ _CPG_BATCH: dict = {}
 def _cpg_one_impl(p, q, dt):
     from cpgjax import cpg
 
-    return cpg.rollout(p, q, 2000, dt, "rk4")
+    return cpg.rollout(p, q, RATE_STEPS, dt, "rk4")
 
 
 def _cpg_one(p, q, dt):
@@ -314,7 +317,7 @@ def run_dmp(demo: Demo, cf, n_bfs: int) -> Reproduction:
         return dmp.run_batch(f, cycle[idx] + delta, dys[idx].copy(), xs[idx].copy(), steps)
 
     with one_core():
-        rate = max(dmp.steps_per_second(f, 1000) for _ in range(2))
+        rate = max(dmp.steps_per_second(f, RATE_STEPS // 2) for _ in range(3))
     extra = {"cut_samples": list(f.cut), "n_bfs": int(n_bfs), "first_period_gap": float(
         np.max(np.linalg.norm(tr.y[:n] - cycle, axis=1)) / cyc.size(cf.cycle))}
     return Reproduction(cycle, period, f.dt, f.seconds, rate, "pydmps step (Euler), dt = T/200", push, extra)
@@ -338,7 +341,8 @@ def run_afo(demo: Demo, cf, config, seed: int) -> Reproduction:
     def push(idx, delta, steps):
         return afo.outputs(m, afo.push(m, xs[idx], delta), ys[idx], steps)
 
-    rate = _timed_rate(lambda: jax.block_until_ready(afo.free_run(m.state, jnp.float32(m.dt), m.config, 2000)), 2000)
+    rate = _timed_rate(lambda: jax.block_until_ready(afo.free_run(m.state, jnp.float32(m.dt), m.config, RATE_STEPS)),
+                       RATE_STEPS)
     om = np.asarray(m.state.omega, float)
     ref = int(m.state.ref)
     extra = {"oscillators": int(m.config.oscillators), "reference_joint": ref, "label": AFO_LABEL,
