@@ -98,11 +98,8 @@ def data_dir() -> str:
 
 
 def shape_demo(name: str, seed: int) -> Demo:
-    f = shapes.get(name)
     noise = SHAPE_NOISE if name in SMOOTH_SHAPES else CORNER_NOISE
-    # The shape is called at phase mod 2 pi: shapes.teardrop's sin^m(t / 2) is 4 pi-periodic and would
-    # otherwise alternate a drop and its mirror image from loop to loop.
-    x = shapes.make_demo(lambda p: f(np.mod(p, 2 * np.pi)), loops=5, noise=noise, seed=seed)
+    x = shapes.make_demo(name, loops=5, noise=noise, seed=seed)
     return Demo(name, x, 100.0, "shape", f"5 loops of {name}, {noise:.1%} noise, start-up transient, 2 % loop-to-loop period jitter")
 
 
