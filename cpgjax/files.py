@@ -130,6 +130,24 @@ def atomic_open(path: str, mode: str = "wb", encoding: str | None = None):
             os.fsync(f.fileno())
 
 
+def read_text(path: str, what: str, hint: str = "") -> str:
+    """A user's UTF-8 text file, or one line saying why it cannot be read (missing, a folder, not UTF-8)."""
+    if not os.path.exists(path):
+        raise InputError(f"{what} {path!r} does not exist" + (f"; {hint}" if hint else ""))
+    if os.path.isdir(path):
+        raise InputError(f"{what} {path!r} is a folder; give the file")
+    try:
+        with open(path, "rb") as f:
+            raw = f.read()
+    except OSError as e:
+        raise InputError(f"cannot read {what} {path!r} ({e.strerror})") from None
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line = raw[:e.start].count(b"\n") + 1
+        raise InputError(f"{what} {path!r} is not UTF-8 text (byte 0x{raw[e.start]:02x} on line {line}); save it as UTF-8") from None
+
+
 def _finite_or_none(v):
     if isinstance(v, float) and not math.isfinite(v):
         return None

@@ -345,7 +345,7 @@ def test_calibration_path_missing_or_a_folder(files, tmp_path, what, capsys, mon
         path.mkdir()
     rc, err = run_cli(["stream", files["toy"], "--device", "maestro:/dev/ttyACM0", "--calibration", str(path)], capsys, monkeypatch)
     assert rc == 2 and err.count("\n") == 1
-    assert ("does not exist; write one with" if what == "missing" else "is a folder; give the TOML file") in err
+    assert ("does not exist; write one with" if what == "missing" else "is a folder; give the file") in err
 
 
 @pytest.mark.parametrize("flag, target, needle", [

@@ -26,6 +26,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from cpgjax import files
 from cpgjax.errors import InputError
 
 KINDS = ("maestro", "dynamixel")
@@ -241,21 +242,7 @@ def parse(doc: dict, path: str = "calibration") -> Calibration:
 
 def load(path: str) -> Calibration:
     """Read and validate a calibration file; every problem is one line (InputError)."""
-    if not os.path.exists(path):
-        raise InputError(f"calibration file {path!r} does not exist; write one with `cpgjax calibrate --template MODEL --out {path}`")
-    if os.path.isdir(path):
-        raise InputError(f"calibration file {path!r} is a folder; give the TOML file (e.g. servos.toml)")
-    try:
-        with open(path, "rb") as f:
-            raw = f.read()
-    except OSError as e:
-        raise InputError(f"cannot read calibration file {path!r} ({e.strerror})") from None
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as e:
-        line = raw[:e.start].count(b"\n") + 1
-        raise InputError(f"calibration file {path!r} is not UTF-8 text (byte 0x{raw[e.start]:02x} on line {line}); "
-                         "save it as UTF-8") from None
+    text = files.read_text(path, "calibration file", "write one with `cpgjax calibrate --template MODEL --out FILE`")
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:

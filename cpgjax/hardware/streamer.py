@@ -265,6 +265,17 @@ class Fault(Exception):
     """Stop now: the message says why (timeout, device error, bad CPG state)."""
 
 
+def _pump(port, collector) -> bool:
+    """Feed whatever the port has to ``collector`` (non-blocking); whether anything came. A read error is PortDead."""
+    try:
+        chunk = _read_available(port)
+    except PORT_ERRORS as e:
+        raise PortDead(f"read failed ({e})") from None
+    if chunk:
+        collector.feed(chunk)
+    return bool(chunk)
+
+
 def _read_available(port) -> bytes:
     n = port.in_waiting
     return port.read(n) if n else b""
@@ -291,13 +302,7 @@ def transact(port, req: buses.Request, collector, timeout: float, stop: Stop | N
             raise _Stopped()
         if time.perf_counter() > end:
             raise Fault(f"no answer to {req.what} within {timeout:g} s")
-        try:
-            chunk = _read_available(port)
-        except PORT_ERRORS as e:
-            raise PortDead(f"read failed ({e})") from None
-        if chunk:
-            collector.feed(chunk)
-        else:
+        if not _pump(port, collector):
             time.sleep(0.0005)
 
 
@@ -544,12 +549,7 @@ def run(model, cal: calib.Calibration, port, cfg: StreamConfig, *, stop: Stop | 
 
     def take_reply():
         """The answer to the outstanding health query if it is in (non-blocking), else None."""
-        try:
-            chunk = _read_available(port)
-        except PORT_ERRORS as e:
-            raise PortDead(f"read failed ({e})") from None
-        if chunk:
-            collector.feed(chunk)
+        _pump(port, collector)
         return collector.take(outstanding[0].reply)
 
     def wait_reply():

@@ -7,7 +7,7 @@ import math
 import os
 
 from cpgjax import files
-from cpgjax.cli_args import seed_arg
+from cpgjax.cli_args import positive, seed_arg
 from cpgjax.errors import InputError
 
 COLOURS = {"red": (0.85, 0.05, 0.05), "green": (0.05, 0.75, 0.1), "blue": (0.05, 0.15, 0.9), "magenta": (0.85, 0.05, 0.8),
@@ -39,18 +39,6 @@ def _int(name, lo=1):
     return parse
 
 
-def _float(name):
-    def parse(s):
-        try:
-            v = float(s)
-        except ValueError:
-            raise InputError(f"{name} must be a number, got {s!r}") from None
-        if not v > 0:
-            raise InputError(f"{name} must be positive, got {s!r}")
-        return v
-    return parse
-
-
 def pipeline_config(args):
     from cpgjax.imitation import pipeline
 
@@ -70,11 +58,11 @@ def mentor_config(args):
 
     over = {"shape": args.path}
     if args.period is not None:
-        over["period"] = _float("--period")(args.period)
+        over["period"] = positive("--period")(args.period)
     if args.loops is not None:
-        over["loops"] = _float("--loops")(args.loops)
+        over["loops"] = positive("--loops")(args.loops)
     if args.size is not None:
-        over["size"] = _float("--size")(args.size)
+        over["size"] = positive("--size")(args.size)
     if args.lag is not None:
         try:
             over["lag"] = float(args.lag)

@@ -23,6 +23,7 @@ import os
 import sys
 import types
 
+from cpgjax import files
 from cpgjax.errors import InputError
 from cpgjax.oscillators.base import Oscillator, margin
 
@@ -43,15 +44,7 @@ def sha256(source: str) -> str:
 
 
 def _read_source(path: str) -> str:
-    try:
-        with open(path, "rb") as f:
-            raw = f.read()
-    except OSError as e:
-        raise InputError(f"cannot read oscillator file {path!r} ({e.strerror})") from None
-    try:
-        return raw.decode("utf-8")
-    except UnicodeDecodeError:
-        raise InputError(f"oscillator file {path!r} is not UTF-8 text; save it as UTF-8") from None
+    return files.read_text(path, "oscillator file")
 
 
 def _module_file(spec: str) -> str:
@@ -142,8 +135,6 @@ def trust_dir() -> str:
 
 def trust(path: str) -> str:
     """Register a user's oscillator file as trusted (a copy keyed by its SHA-256); returns the hash."""
-    from cpgjax import files
-
     source = _read_source(path)
     digest = sha256(source)
     _exec(source, path, digest)  # refuse a file that is no oscillator before trusting it
