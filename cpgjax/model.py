@@ -127,7 +127,10 @@ def _read(path: str) -> tuple[dict, dict]:
         raise _bad(path, "has corrupt metadata") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise _bad(path, "is not a cpgjax model (its metadata is not a cpgjax-model record)")
-    if meta.get("version") != VERSION:
+    version = meta.get("version")
+    if version != VERSION or isinstance(version, bool):
+        if str(version) == str(VERSION):
+            raise _bad(path, f"has a malformed version field ({version!r}, not the number {VERSION}): cpgjax did not write it")
         raise InputError(f"model file {path!r} is in format version {meta.get('version')!r}, but this cpgjax reads only "
                          f"version {VERSION}; refit it with this version of cpgjax")
     return arrays, meta

@@ -110,6 +110,7 @@ def corpus(tmp_path, monkeypatch):
         "base_params_list": dict(meta=lambda m: {**m, "base_params": [1, 2]}),
         "meta_list": dict(meta=lambda m: [m]),
         "version_2": dict(meta=lambda m: {**m, "version": 2}),
+        "version_string": dict(meta=lambda m: {**m, "version": "1"}),
         "info_list": dict(meta=lambda m: {**m, "info": [1]}),
         "base_number": dict(meta=lambda m: {**m, "base": 7}),
         "base_unknown_name": dict(meta=lambda m: {**m, "base": "duffing"}),
@@ -134,7 +135,7 @@ def corpus(tmp_path, monkeypatch):
     return d
 
 
-MALFORMED = ["no_omega", "center_shape", "omega_vector", "nan_weight", "broken_chain", "string_array", "period_null",
+MALFORMED = ["version_string", "no_omega", "center_shape", "omega_vector", "nan_weight", "broken_chain", "string_array", "period_null",
              "period_zero", "dim_string", "extra_base_params", "base_params_list", "meta_list", "version_2", "info_list",
              "base_number", "base_unknown_name", "base_path", "base_untrusted", "random", "empty_zip", "meta_garbage", "folder"]
 
@@ -161,6 +162,8 @@ def test_version_message_says_which(corpus, capsys):
     rc, _, err = run(capsys, "check", corpus / "version_2.npz")
     line = one_line_error(rc, err)
     assert "version 2" in line and "reads only version 1" in line
+    rc, _, err = run(capsys, "check", corpus / "version_string.npz")
+    assert "malformed version field ('1', not the number 1)" in one_line_error(rc, err)
 
 
 def test_untrusted_oscillator_named_not_run(corpus, capsys):
