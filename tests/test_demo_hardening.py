@@ -235,9 +235,11 @@ def test_decimal_comma_csv(tmp_path, header):
     p.write_text("\n".join(([header] if header else []) + rows) + "\n")
     x = dm.load(str(p))
     assert x.shape == demo.shape and np.allclose(x, demo, atol=1e-6)
-    p.write_text("1,5;2,25\n" * 20)
-    arr, names, lines = dm._load_csv(str(p))
-    assert arr.shape == (20, 2) and arr[0].tolist() == [1.5, 2.25] and names is None and lines(1) == 2
+    t = 2 * np.pi * np.arange(400) / 100
+    p.write_text("".join(f"{1.5 + np.cos(a):.4f};{2.25 + np.sin(a):.4f}\n".replace(".", ",") for a in t))
+    rec = dm.read(str(p))  # "1,5;2,25": two joints with decimal commas, not four columns
+    assert rec.data.shape == (400, 2) and rec.rate is None
+    assert np.allclose(rec.data.mean(0), [1.5, 2.25], atol=1e-3) and rec.data[0].tolist() == [2.5, 2.25]
 
 
 def test_whitespace_csv_with_savetxt_header(tmp_path):
