@@ -44,7 +44,7 @@ def add_base_option(p) -> None:
 
 
 def open_model(args, attr: str = "model"):
-    from cpgjax import model as model_io
+    from cpgjax import model as model_io  # JAX loads with it: only the commands that open a model pay for it
 
     return model_io.load(getattr(args, attr), base_file=getattr(args, "base_file", None))
 

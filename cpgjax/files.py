@@ -1,7 +1,7 @@
 """The user's files: check an output before the work, write it atomically.
 
-Every file cpgjax writes goes through :func:`atomic_path` (or its text/bytes
-forms): the data lands in a temporary file beside the *target* and is renamed
+Every file cpgjax writes goes through :func:`atomic_path` (or its text and
+.npy forms): the data lands in a temporary file beside the *target* and is renamed
 over it only once complete, so a failure or a kill never leaves a half-written
 file and never destroys the old one. A symlinked output is written through to
 the file it points at (the link stays a link); an existing file keeps its
@@ -166,11 +166,6 @@ def strict_json(obj, **kwargs) -> str:
 def write_text(path: str, text: str) -> None:
     with atomic_open(path, "w", encoding="utf-8") as f:
         f.write(text)
-
-
-def write_bytes(path: str, data: bytes) -> None:
-    with atomic_open(path, "wb") as f:
-        f.write(data)
 
 
 def save_npy(path: str, array) -> None:
