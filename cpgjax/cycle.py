@@ -86,3 +86,8 @@ def polyline_distance(points: np.ndarray, curve: np.ndarray) -> np.ndarray:
         d = np.linalg.norm(ap - t[..., None] * ab[None], axis=-1)
         out[i0 : i0 + 256] = d.min(1)
     return out
+
+
+def hausdorff(a: np.ndarray, b: np.ndarray) -> float:
+    """Hausdorff distance between two closed polylines [N, D] and [M, D] (vertices to the other's segments, both ways)."""
+    return float(max(polyline_distance(a, b).max(), polyline_distance(b, a).max()))

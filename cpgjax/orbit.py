@@ -50,9 +50,7 @@ def orbital_error(model, learned: np.ndarray) -> dict:
     demo = cyc.sample(model.cycle, 2048)
     size = cyc.size(model.cycle)
     d_ld = cyc.polyline_distance(learned, demo)
-    d_dl = cyc.polyline_distance(demo, learned)
-    return {"orbital_nrmse": float(np.sqrt(np.mean(d_ld**2)) / size),
-            "hausdorff": float(max(d_ld.max(), d_dl.max()) / size)}
+    return {"orbital_nrmse": float(np.sqrt(np.mean(d_ld**2)) / size), "hausdorff": cyc.hausdorff(learned, demo) / size}
 
 
 @functools.partial(jax.jit, static_argnames=("field", "n", "method"))

@@ -24,12 +24,11 @@ from cpgjax import cycle as cyc
 
 
 def orbital(points: np.ndarray, reference: cyc.Cycle) -> dict:
-    """nRMSE and Hausdorff of a reproduced cycle [n, D] against the reference cycle (report.orbital_error)."""
+    """nRMSE and Hausdorff of a reproduced cycle [n, D] against the reference cycle (``orbit.orbital_error``'s measures)."""
     demo = cyc.sample(reference, 2048)
     size = cyc.size(reference)
     d_ld = cyc.polyline_distance(points, demo)
-    d_dl = cyc.polyline_distance(demo, points)
-    return {"nrmse": float(np.sqrt(np.mean(d_ld**2)) / size), "hausdorff": float(max(d_ld.max(), d_dl.max()) / size)}
+    return {"nrmse": float(np.sqrt(np.mean(d_ld**2)) / size), "hausdorff": cyc.hausdorff(points, demo) / size}
 
 
 def resample_closed(points: np.ndarray, n: int) -> np.ndarray:

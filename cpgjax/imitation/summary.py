@@ -40,8 +40,7 @@ def compare(mentor_cycle: cyc.Cycle, uv: np.ndarray, rate: float, steady_from: i
     d = cyc.polyline_distance(steady, ref)
     cf = demonstration.extract_cycle(demonstration.validate(uv, name), rate, name) if fitted is None else fitted
     loop = cyc.sample(cf.cycle, 1024)
-    haus = max(cyc.polyline_distance(loop, ref).max(), cyc.polyline_distance(ref, loop).max())
-    return {"nrmse": float(np.sqrt(np.mean(d**2)) / size), "hausdorff": float(haus / size),
+    return {"nrmse": float(np.sqrt(np.mean(d**2)) / size), "hausdorff": cyc.hausdorff(loop, ref) / size,
             "max_distance": float(d.max() / size), "period_s": float(cf.cycle.period),
             "period_error": float(abs(cf.cycle.period - mentor_cycle.period) / mentor_cycle.period),
             "loops": int(cf.loops), "size_px": float(cyc.size(cf.cycle))}
