@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from cpgjax.errors import InputError
+from cpgjax import solvers
 from cpgjax.maps import mlp
 from cpgjax.oscillators import Oscillator
 
@@ -65,16 +65,8 @@ def vector_field(params: CPGParams, q):
 
 
 def integrate(field, params, q, dt, method: str = "euler"):
-    """One explicit step of dq/dt = field(params, q): 'euler' (seed eq. 8) or 'rk4'."""
-    if method == "euler":
-        return q + field(params, q) * dt
-    if method == "rk4":
-        k1 = field(params, q)
-        k2 = field(params, q + 0.5 * dt * k1)
-        k3 = field(params, q + 0.5 * dt * k2)
-        k4 = field(params, q + dt * k3)
-        return q + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    raise InputError(f"unknown integration method {method!r}; use 'euler' or 'rk4'")
+    """One explicit step of dq/dt = field(params, q): 'euler' (seed eq. 8) or 'rk4' (``cpgjax.solvers``)."""
+    return solvers.get(method)(lambda q: field(params, q), q, dt)
 
 
 def step(params: CPGParams, q, dt, method: str = "euler"):

@@ -21,7 +21,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from cpgjax import orbit
+from cpgjax import orbit, solvers
 from cpgjax.maps import mlp
 
 TILE = 1024  # starts per in-cache tile on CPU (width 64: 256 KiB of activations)
@@ -124,15 +124,8 @@ def increment_cols(fw: Folded, base, qs, act=jnp.tanh):
 
 
 def step_cols(fw: Folded, base, qs, method: str, act=jnp.tanh):
-    inc = lambda qs: increment_cols(fw, base, qs, act)  # noqa: E731
-    if method == "euler":
-        return [q + d for q, d in zip(qs, inc(qs))]
-    # RK4 on the same field: each increment is already dt * f(q).
-    k1 = inc(qs)
-    k2 = inc([q + 0.5 * k for q, k in zip(qs, k1)])
-    k3 = inc([q + 0.5 * k for q, k in zip(qs, k2)])
-    k4 = inc([q + k for q, k in zip(qs, k3)])
-    return [q + (a + 2.0 * b + 2.0 * c + e) / 6.0 for q, a, b, c, e in zip(qs, k1, k2, k3, k4)]
+    """One step of the batch given as columns; each increment is already dt * f(q) (dt folded into f2)."""
+    return solvers.get(method)(lambda qs: increment_cols(fw, base, qs, act), qs, None)
 
 
 def _distance_cols(poly, qs):

@@ -52,30 +52,11 @@ import jax.numpy as jnp
 from jax import lax
 from jax.experimental import pallas as pl
 
-from cpgjax import oscillators
+from cpgjax import oscillators, solvers
 from cpgjax.basin import fused
 from cpgjax.maps import mlp
 
 VERTEX_CHUNK = 32  # polyline vertices per distance pass (keeps [block, chunk] tensors in registers)
-
-
-def _hopf(bp, scal, x, y):
-    mu, om = scal[0], scal[1]
-    g = mu - (x * x + y * y)
-    return -om * y + x * g, om * x + y * g
-
-
-def _vanderpol(bp, scal, x, y):
-    mu = scal[0]
-    return y, mu * (1.0 - x * x) * y - x
-
-
-# Base oscillators the kernel knows, with their params flattened into scalars.
-# Others run on the pure-JAX fused path (same numbers, no kernel).
-BASES = {
-    "hopf": (_hopf, lambda bp: [bp.mu, bp.omega]),
-    "vanderpol": (_vanderpol, lambda bp: [bp.mu]),
-}
 
 
 SMEM_BYTES = 200 * 1024  # shared memory a program may use (an H100 has 227 KiB per block)
@@ -101,7 +82,7 @@ def default_block(width: int) -> int:
 def supports(params, options: dict | None = None) -> bool:
     """Whether the kernel can run this CPG: a known base, tanh MLPs of equal hidden widths >= 16,
     and resident weights that fit in shared memory (width 128 at tf32x3 does not)."""
-    if oscillators.builtin_name(params.base) not in BASES:  # a user's oscillator named "hopf" is not Hopf
+    if oscillators.flat_planar(params.base, params.base_params) is None:  # no planar field: the pure-JAX path
         return False
     for m in (params.forward, params.backward):
         ls = mlp.layers(m)
@@ -242,7 +223,7 @@ def _pack(params, dt, poly, tol, split=False, f16=False):
 
     n1, bl1 = net(fw.f1)
     n2, bl2 = net(fw.f2)
-    base_scal = BASES[params.base.name][1](params.base_params)
+    base_scal = oscillators.flat_planar(params.base, params.base_params)[1]
     scal = [tol * tol, fw.dt_base, fw.contraction] + list(bl1) + list(bl2) + list(base_scal) + inv_scales
     scal = jnp.stack([jnp.asarray(s, jnp.float32) for s in scal])
     scal = jnp.zeros((_pow2(scal.shape[0]),), jnp.float32).at[: scal.shape[0]].set(scal)
@@ -311,18 +292,12 @@ def _kernel(d, depth1, depth2, mp, method, plan, precision, split, f16, act, bas
 
     def increment(qs):
         p = apply(net1, bl1, qs)
-        dx, dy = base_fn(None, base_scal, p[0], p[1])
+        dx, dy = base_fn(base_scal, p[0], p[1])
         pb = [p[0] + dx * dt_base, p[1] + dy * dt_base] + [p[j] - contraction * p[j] * dt_base for j in range(2, d)]
         return apply(net2, bl2, pb)
 
-    def step(qs):
-        if method == "euler":
-            return tuple(q + k for q, k in zip(qs, increment(qs)))
-        k1 = increment(qs)
-        k2 = increment([q + 0.5 * k for q, k in zip(qs, k1)])
-        k3 = increment([q + 0.5 * k for q, k in zip(qs, k2)])
-        k4 = increment([q + k for q, k in zip(qs, k3)])
-        return tuple(q + (a + 2.0 * b + 2.0 * c + e) / 6.0 for q, a, b, c, e in zip(qs, k1, k2, k3, k4))
+    def step(qs):  # each increment is already dt * f(q) (dt folded into f2)
+        return solvers.get(method)(increment, tuple(qs), None)
 
     def dist2(qs):
         best = None
@@ -397,9 +372,9 @@ def chunk_fn(method: str, plan, block: int | None = None, precision: str | None 
 
         in_specs = [pl.BlockSpec((dp, blk), lambda i: (0, i))] + [full(x) for x in operands[1:]]
         out_specs = [pl.BlockSpec((dp, blk), lambda i: (0, i)), pl.BlockSpec((blk,), lambda i: (i,))]
-        base_fn, flat = BASES[params.base.name]
+        base_fn, base_scal = oscillators.flat_planar(params.base, params.base_params)
         kern = functools.partial(_kernel, d, len(mlp.layers(params.forward)) - 1, len(mlp.layers(params.backward)) - 1,
-                                 mp, method, plan, prec, split, f16, TANHS[tanh][1 if interp else 0], base_fn, len(flat(params.base_params)), streams)
+                                 mp, method, plan, prec, split, f16, TANHS[tanh][1 if interp else 0], base_fn, len(base_scal), streams)
         kwargs = {}
         if on_gpu and not interp:
             from jax.experimental.pallas import triton as pltriton

@@ -23,9 +23,11 @@ import os
 import sys
 import types
 
+import numpy as np
+
 from cpgjax import files
 from cpgjax.errors import InputError
-from cpgjax.oscillators.base import Oscillator, margin
+from cpgjax.oscillators.base import Oscillator, flat_planar, margin
 
 BUILTIN = ("hopf", "vanderpol")
 
@@ -86,8 +88,6 @@ def _first_line(e: BaseException) -> str:
 
 def _check_interface(osc: Oscillator, label: str) -> None:
     """Call the oscillator once on its defaults, so a wrong interface is one line now, not a traceback later."""
-    import numpy as np
-
     try:
         p = osc.init()
         T = float(osc.period(p))
@@ -99,6 +99,22 @@ def _check_interface(osc: Oscillator, label: str) -> None:
     if not (np.isfinite(T) and T > 0) or c.shape != (8, 2) or v.shape != (2,) or not (np.all(np.isfinite(c)) and np.all(np.isfinite(v))):
         raise InputError(f"oscillator {label!r} does not follow the Oscillator contract: period(params) must be a positive number, "
                          "cycle(params, phase[K]) a finite [K, 2] array and vector_field(params, p[2]) a finite [2] vector")
+    if osc.planar is not None:
+        _check_planar(osc, p, c, label)
+
+
+def _check_planar(osc: Oscillator, p, c, label: str) -> None:
+    """``planar`` must be ``vector_field`` on coordinates: the kernels and the NumPy stream step run it instead."""
+    try:
+        pts = np.asarray(c, np.float32)
+        got = np.array([np.asarray(osc.planar(p, x, y), float) for x, y in pts])
+        want = np.array([np.asarray(osc.vector_field(p, q), float) for q in pts])
+    except Exception as e:
+        raise InputError(f"oscillator {label!r}: planar(params, x, y) failed ({type(e).__name__}: {_first_line(e)}); "
+                         "it must return (dx, dy) with + - * / only, or be left out") from None
+    if got.shape != want.shape or not np.allclose(got, want, rtol=1e-4, atol=1e-5 * (1.0 + np.abs(want).max())):
+        raise InputError(f"oscillator {label!r}: planar(params, x, y) disagrees with vector_field(params, p) on its own cycle; "
+                         "give the same field (e.g. vector_field = field_from_planar(planar)) or leave planar out")
 
 
 def get(spec: str) -> Oscillator:

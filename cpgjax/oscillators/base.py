@@ -5,6 +5,12 @@ same signature, ``vector_field(params, p) -> dp/dt`` with ``p`` of shape [2],
 written for one state (callers ``vmap``). ``params`` is a pytree of scalars so
 ``jax.grad`` reaches frequency and amplitude.
 
+``planar(params, x, y) -> (dx, dy)`` is the same field on the two coordinates, written
+with ``+ - * /`` only (optional): one formula that JAX, NumPy scalars and kernel lanes all
+run. Where an oscillator gives it, ``vector_field`` is built from it (``field_from_planar``)
+and the GPU sweep kernel and the NumPy hardware step run that oscillator too; ``params``
+must then be a flat pytree of scalars (a NamedTuple of floats).
+
 ``cycle(params, phase)`` samples the stable limit cycle by *time-uniform*
 phase in radians (phase 0 .. 2*pi is one period), ``margin(params, phase, rho)``
 the inner (rho < 0) and outer (rho > 0) margin curves, and ``period(params)``
@@ -15,6 +21,8 @@ from __future__ import annotations
 
 from typing import Any, Callable, NamedTuple
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 
@@ -25,6 +33,30 @@ class Oscillator(NamedTuple):
     cycle: Callable[[Any, np.ndarray], np.ndarray]  # (params, phase[K]) -> [K, 2]
     period: Callable[[Any], float]  # (params) -> period in B-time
     margin: Callable[[Any, np.ndarray, float], np.ndarray] | None = None  # (params, phase[K], rho) -> [K, 2]
+    planar: Callable[[Any, Any, Any], tuple] | None = None  # (params, x, y) -> (dx, dy), arithmetic only
+
+
+def field_from_planar(planar: Callable) -> Callable:
+    """``vector_field(params, p[2])`` from ``planar(params, x, y)``: the one formula, stacked."""
+    def vector_field(params, p):
+        return jnp.stack(planar(params, p[0], p[1]))
+    return vector_field
+
+
+def flat_planar(osc: Oscillator, params):
+    """``(field, scalars)`` for kernels that take the params as a flat scalar array:
+    ``field(scalars, x, y) -> (dx, dy)`` is the oscillator's own ``planar``; None where it has no
+    ``planar`` or a param is not a scalar."""
+    if osc.planar is None:
+        return None
+    leaves, treedef = jax.tree_util.tree_flatten(params)
+    if any(np.ndim(v) != 0 for v in leaves):
+        return None
+
+    def field(scalars, x, y):
+        return osc.planar(jax.tree_util.tree_unflatten(treedef, list(scalars)), x, y)
+
+    return field, leaves
 
 
 def radial_margin(osc: Oscillator, params, phase, rho):

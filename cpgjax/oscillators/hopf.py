@@ -10,10 +10,9 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import jax.numpy as jnp
 import numpy as np
 
-from cpgjax.oscillators.base import Oscillator
+from cpgjax.oscillators.base import Oscillator, field_from_planar
 
 
 class HopfParams(NamedTuple):
@@ -25,10 +24,12 @@ def init(mu: float = 1.0, omega: float = 1.0) -> HopfParams:
     return HopfParams(mu=float(mu), omega=float(omega))
 
 
-def vector_field(params: HopfParams, p):
-    x, y = p[0], p[1]
+def planar(params: HopfParams, x, y):
     g = params.mu - (x * x + y * y)
-    return jnp.stack([-params.omega * y + x * g, params.omega * x + y * g])
+    return -params.omega * y + x * g, params.omega * x + y * g
+
+
+vector_field = field_from_planar(planar)
 
 
 def cycle(params: HopfParams, phase):
@@ -41,4 +42,4 @@ def period(params: HopfParams) -> float:
     return float(2.0 * np.pi / params.omega)
 
 
-OSCILLATOR = Oscillator(name="hopf", init=init, vector_field=vector_field, cycle=cycle, period=period)
+OSCILLATOR = Oscillator(name="hopf", init=init, vector_field=vector_field, cycle=cycle, period=period, planar=planar)

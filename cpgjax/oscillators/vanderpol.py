@@ -13,10 +13,10 @@ from __future__ import annotations
 import functools
 from typing import NamedTuple
 
-import jax.numpy as jnp
 import numpy as np
 
-from cpgjax.oscillators.base import Oscillator, eval_fourier_table, fourier_table
+from cpgjax import solvers
+from cpgjax.oscillators.base import Oscillator, eval_fourier_table, field_from_planar, fourier_table
 
 
 class VanDerPolParams(NamedTuple):
@@ -27,26 +27,21 @@ def init(mu: float = 1.0) -> VanDerPolParams:
     return VanDerPolParams(mu=float(mu))
 
 
-def vector_field(params: VanDerPolParams, p):
-    x, y = p[0], p[1]
-    return jnp.stack([y, params.mu * (1.0 - x * x) * y - x])
+def planar(params: VanDerPolParams, x, y):
+    return y, params.mu * (1.0 - x * x) * y - x
 
 
-def _f(mu, s):
-    return np.array([s[1], mu * (1.0 - s[0] ** 2) * s[1] - s[0]])
+vector_field = field_from_planar(planar)
 
 
 @functools.lru_cache(maxsize=16)
 def _limit_cycle(mu: float, n_samples: int = 1024):
+    params = VanDerPolParams(mu=mu)
     dt = 4e-3  # RK4 error per unit time ~1e-9 at this step: far below any use of the cycle
     s = np.array([2.0, 0.0])
 
     def rk4(s):
-        k1 = _f(mu, s)
-        k2 = _f(mu, s + 0.5 * dt * k1)
-        k3 = _f(mu, s + 0.5 * dt * k2)
-        k4 = _f(mu, s + dt * k3)
-        return s + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return solvers.rk4(lambda s: np.array(planar(params, s[0], s[1])), s, dt)
 
     # Settle onto the cycle (it attracts at a rate ~mu per unit time; 20 units is ample for mu >= 0.5).
     for _ in range(int(20.0 / max(min(mu, 1.0), 0.5) / dt)):
@@ -80,4 +75,4 @@ def period(params: VanDerPolParams) -> float:
     return float(_limit_cycle(float(params.mu))[0])
 
 
-OSCILLATOR = Oscillator(name="vanderpol", init=init, vector_field=vector_field, cycle=cycle, period=period)
+OSCILLATOR = Oscillator(name="vanderpol", init=init, vector_field=vector_field, cycle=cycle, period=period, planar=planar)

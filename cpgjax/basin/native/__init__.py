@@ -41,7 +41,8 @@ MAX_D = 8  # rollout.cc's largest state dimension
 MAX_W = 256
 JB = 8  # hidden widths must be a multiple of rollout.cc's register block
 MAX_L = 8
-BASES = {"hopf": (0, lambda bp: [bp.mu, bp.omega]), "vanderpol": (1, lambda bp: [bp.mu])}
+# The built-ins whose planar field rollout.cc carries a C twin of (its `base` switch); params as their flat scalars.
+BASES = {"hopf": 0, "vanderpol": 1}
 METHODS = {"euler": 0, "rk4": 1}
 
 
@@ -156,13 +157,14 @@ def pack(params, poly, tol, dt):
             parts += [w.ravel(), b]
         parts += [wl.ravel(), bl]
         depth.append(len(hid))
-    base_id, flat = BASES[params.base.name]
-    scal = [fw.dt_base, fw.contraction, *flat(params.base_params), tol * tol]
+    base_id = BASES[params.base.name]
+    base_scal = oscillators.flat_planar(params.base, params.base_params)[1]
+    scal = [fw.dt_base, fw.contraction, *base_scal, tol * tol]
     parts += [jnp.stack([jnp.asarray(s, jnp.float32) for s in scal]), poly.a.ravel(), poly.ab.ravel(), poly.inv_len2]
     flat_pack = jnp.concatenate([jnp.asarray(p, jnp.float32).ravel() for p in parts])
     d = int(params.center.shape[-1])
     width = int(fw.f1[0][0].shape[1])
-    attrs = dict(d=d, w=width, l1=depth[0], l2=depth[1], base=base_id, n_base=len(flat(params.base_params)),
+    attrs = dict(d=d, w=width, l1=depth[0], l2=depth[1], base=base_id, n_base=len(base_scal),
                  m=int(poly.a.shape[0]))
     return flat_pack, attrs
 
