@@ -46,6 +46,7 @@ fast path (the CPU path is the native kernel, ``basin/native``).
 from __future__ import annotations
 
 import functools
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -237,100 +238,125 @@ def _pack(params, dt, poly, tol, split=False, f16=False):
     return n1, n2, scal, geo, d, dp, mp
 
 
-def _kernel(d, depth1, depth2, mp, method, plan, precision, split, f16, act, base_fn, n_base, streams, *refs):
-    per = 3 if (split or f16) else 2  # operands per hidden layer
-    n1 = 3 + per * (depth1 - 1)
-    n2 = 3 + per * (depth2 - 1)
-    q_ref = refs[0]
-    r1 = refs[1 : 1 + n1]
-    r2 = refs[1 + n1 : 1 + n1 + n2]
+class _Spec(NamedTuple):
+    """The kernel's static shape and options (one per compiled variant)."""
+
+    d: int  # state dimension
+    depth1: int  # hidden layers of f1
+    depth2: int  # hidden layers of f2
+    mp: int  # polyline vertices, padded to VERTEX_CHUNK
+    method: str  # "euler" or "rk4"
+    plan: object  # checkpoints: n_ckpt, every
+    precision: object  # jnp.dot precision of the hidden GEMMs
+    split: bool  # tf32x3split: weights given as high and low parts
+    f16: bool  # f16x3: fp16 high/low parts and a power of two per layer
+    act: object  # tanh form
+    base_fn: object  # the base's planar field over its flat scalars
+    n_base: int  # how many scalars the base has
+    streams: int  # independent slices of the block per loop body
+
+
+def _load_net(spec: _Spec, r, depth, scal_ref, inv_at):
+    """One MLP's operands read into registers: D rows of the first kernel, its bias, the hidden layers
+    (per layer the weight operands and the bias; f16x3 also the layer's 1/s) and D columns of the last."""
+    per = 3 if (spec.split or spec.f16) else 2
+    w0 = [r[0][j, :] for j in range(spec.d)]
+    b0 = r[1][...]
+    hidden = []
+    for i in range(depth - 1):
+        ops = [r[2 + per * i + k][...] for k in range(per)]
+        hidden.append(tuple(ops[:2] + [scal_ref[next(inv_at)], ops[2]] if spec.f16 else ops))
+    wl = [r[-1][j, :] for j in range(spec.d)]
+    return w0, b0, hidden, wl
+
+
+def _matmul(spec: _Spec, h, ws):
+    """One hidden GEMM [block, w] x [w, w] at the kernel's precision (f16x3 and tf32x3split written out)."""
+    if spec.f16:
+        hi_w, lo_w, inv = ws
+        hi, lo = _f16_parts(h)
+        dot = functools.partial(jnp.dot, preferred_element_type=jnp.float32)
+        return (dot(hi, hi_w) + (dot(hi, lo_w) + dot(lo, hi_w)) * jnp.float32(1.0 / F16_LO)) * inv
+    if not spec.split:
+        return jnp.dot(h, ws[0], precision=spec.precision, preferred_element_type=jnp.float32)
+    hi_w, lo_w = ws
+    hi = _tf32_hi(h)
+    lo = h - hi
+    dot = functools.partial(jnp.dot, precision=spec.precision, preferred_element_type=jnp.float32)
+    return dot(hi, hi_w) + (dot(hi, lo_w) + dot(lo, hi_w))
+
+
+def _apply(spec: _Spec, net, bl, xs):
+    """The MLP on D lane vectors: broadcast multiply-adds in, GEMMs between, row reductions out."""
+    w0, b0, hidden, wl = net
+    h = b0[None, :]
+    for j in range(spec.d):
+        h = h + xs[j][:, None] * w0[j][None, :]
+    h = spec.act(h)
+    for layer in hidden:
+        h = spec.act(_matmul(spec, h, layer[:-1]) + layer[-1][None, :])
+    return [jnp.sum(h * wl[j][None, :], axis=1) + bl[j] for j in range(spec.d)]
+
+
+def _dist2(spec: _Spec, a_ref, ab_ref, inv_ref, qs):
+    """Squared distance of each lane's state to the polyline, VERTEX_CHUNK vertices per pass."""
+    best = None
+    for c in range(spec.mp // VERTEX_CHUNK):
+        sl = pl.ds(c * VERTEX_CHUNK, VERTEX_CHUNK)
+        aq = [qs[j][:, None] - a_ref[j, sl][None, :] for j in range(spec.d)]
+        ab = [ab_ref[j, sl][None, :] for j in range(spec.d)]
+        dot = aq[0] * ab[0]
+        for j in range(1, spec.d):
+            dot = dot + aq[j] * ab[j]
+        t = jnp.clip(dot * inv_ref[sl][None, :], 0.0, 1.0)
+        r2 = None
+        for j in range(spec.d):
+            rj = aq[j] - t * ab[j]
+            r2 = rj * rj if r2 is None else r2 + rj * rj
+        m = jnp.min(r2, axis=1)
+        best = m if best is None else jnp.minimum(best, m)
+    return best
+
+
+def _kernel(spec: _Spec, *refs):
+    d = spec.d
+    per = 3 if (spec.split or spec.f16) else 2  # operands per hidden layer
+    n1, n2 = 3 + per * (spec.depth1 - 1), 3 + per * (spec.depth2 - 1)
+    q_ref, r1, r2 = refs[0], refs[1 : 1 + n1], refs[1 + n1 : 1 + n1 + n2]
     scal_ref, a_ref, ab_ref, inv_ref, qo_ref, far_ref = refs[1 + n1 + n2 :]
-
-    n_scal = 3 + 2 * d + n_base  # f16x3: each hidden layer's 1/s follows, f1's then f2's
-    inv_at = iter(range(n_scal, n_scal + (depth1 - 1) + (depth2 - 1)))
-
-    def load_net(r, depth):
-        w0 = [r[0][j, :] for j in range(d)]
-        b0 = r[1][...]
-        hidden = []  # per layer: (weight operands..., bias); f16x3: (hi, lo, 1/s, bias)
-        for i in range(depth - 1):
-            ops = [r[2 + per * i + k][...] for k in range(per)]
-            hidden.append(tuple(ops[:2] + [scal_ref[next(inv_at)], ops[2]] if f16 else ops))
-        wl = [r[-1][j, :] for j in range(d)]
-        return w0, b0, hidden, wl
-
-    net1, net2 = load_net(r1, depth1), load_net(r2, depth2)
+    n_scal = 3 + 2 * d + spec.n_base  # f16x3: each hidden layer's 1/s follows, f1's then f2's
+    inv_at = iter(range(n_scal, n_scal + (spec.depth1 - 1) + (spec.depth2 - 1)))
+    net1, net2 = _load_net(spec, r1, spec.depth1, scal_ref, inv_at), _load_net(spec, r2, spec.depth2, scal_ref, inv_at)
     tol2, dt_base, contraction = scal_ref[0], scal_ref[1], scal_ref[2]
     bl1 = [scal_ref[3 + j] for j in range(d)]
     bl2 = [scal_ref[3 + d + j] for j in range(d)]
-    base_scal = [scal_ref[3 + 2 * d + i] for i in range(n_base)]
-
-    def matmul(h, ws):
-        if f16:
-            hi_w, lo_w, inv = ws
-            hi, lo = _f16_parts(h)
-            dot = functools.partial(jnp.dot, preferred_element_type=jnp.float32)
-            return (dot(hi, hi_w) + (dot(hi, lo_w) + dot(lo, hi_w)) * jnp.float32(1.0 / F16_LO)) * inv
-        if not split:
-            return jnp.dot(h, ws[0], precision=precision, preferred_element_type=jnp.float32)
-        hi_w, lo_w = ws
-        hi = _tf32_hi(h)
-        lo = h - hi
-        dot = functools.partial(jnp.dot, precision=precision, preferred_element_type=jnp.float32)
-        return dot(hi, hi_w) + (dot(hi, lo_w) + dot(lo, hi_w))
-
-    def apply(net, bl, xs):
-        w0, b0, hidden, wl = net
-        h = b0[None, :]
-        for j in range(d):
-            h = h + xs[j][:, None] * w0[j][None, :]
-        h = act(h)
-        for layer in hidden:
-            b = layer[-1]
-            h = act(matmul(h, layer[:-1]) + b[None, :])
-        return [jnp.sum(h * wl[j][None, :], axis=1) + bl[j] for j in range(d)]
+    base_scal = [scal_ref[3 + 2 * d + i] for i in range(spec.n_base)]
 
     def increment(qs):
-        p = apply(net1, bl1, qs)
-        dx, dy = base_fn(base_scal, p[0], p[1])
+        p = _apply(spec, net1, bl1, qs)
+        dx, dy = spec.base_fn(base_scal, p[0], p[1])
         pb = [p[0] + dx * dt_base, p[1] + dy * dt_base] + [p[j] - contraction * p[j] * dt_base for j in range(2, d)]
-        return apply(net2, bl2, pb)
+        return _apply(spec, net2, bl2, pb)
 
     def step(qs):  # each increment is already dt * f(q) (dt folded into f2)
-        return solvers.get(method)(increment, tuple(qs), None)
+        return solvers.get(spec.method)(increment, tuple(qs), None)
 
-    def dist2(qs):
-        best = None
-        for c in range(mp // VERTEX_CHUNK):
-            sl = pl.ds(c * VERTEX_CHUNK, VERTEX_CHUNK)
-            aq = [qs[j][:, None] - a_ref[j, sl][None, :] for j in range(d)]
-            ab = [ab_ref[j, sl][None, :] for j in range(d)]
-            dot = aq[0] * ab[0]
-            for j in range(1, d):
-                dot = dot + aq[j] * ab[j]
-            t = jnp.clip(dot * inv_ref[sl][None, :], 0.0, 1.0)
-            r2 = None
-            for j in range(d):
-                rj = aq[j] - t * ab[j]
-                r2 = rj * rj if r2 is None else r2 + rj * rj
-            m = jnp.min(r2, axis=1)
-            best = m if best is None else jnp.minimum(best, m)
-        return best
+    def far_of(qs, far, k):  # `<=` is False for NaN: a diverged start counts as far
+        return jnp.where(_dist2(spec, a_ref, ab_ref, inv_ref, qs) <= tol2, far, k)
 
     # ``streams`` independent slices of the block, stepped side by side in one loop body:
     # while one waits on its tensor-core products, the other's elementwise work can issue.
-    sub = q_ref.shape[1] // streams
-    slices = [pl.ds(i * sub, sub) for i in range(streams)]
+    sub = q_ref.shape[1] // spec.streams
+    slices = [pl.ds(i * sub, sub) for i in range(spec.streams)]
     qss = tuple(tuple(q_ref[j, sl] for j in range(d)) for sl in slices)
-    # `<=` is False for NaN: a diverged start counts as far.
-    fars = tuple(jnp.where(dist2(qs) <= tol2, -1, 0).astype(jnp.int32) for qs in qss)
+    fars = tuple(far_of(qs, -1, 0).astype(jnp.int32) for qs in qss)
 
     def seg(k, carry):
         qss, fars = carry
-        qss = lax.fori_loop(0, plan.every, lambda _, qss: tuple(step(qs) for qs in qss), qss)
-        return qss, tuple(jnp.where(dist2(qs) <= tol2, far, k) for qs, far in zip(qss, fars))
+        qss = lax.fori_loop(0, spec.plan.every, lambda _, qss: tuple(step(qs) for qs in qss), qss)
+        return qss, tuple(far_of(qs, far, k) for qs, far in zip(qss, fars))
 
-    qss, fars = lax.fori_loop(1, plan.n_ckpt + 1, seg, (qss, fars))
+    qss, fars = lax.fori_loop(1, spec.plan.n_ckpt + 1, seg, (qss, fars))
     for sl, qs, far in zip(slices, qss, fars):
         for j in range(d):
             qo_ref[j, sl] = qs[j]
@@ -373,8 +399,10 @@ def chunk_fn(method: str, plan, block: int | None = None, precision: str | None 
         in_specs = [pl.BlockSpec((dp, blk), lambda i: (0, i))] + [full(x) for x in operands[1:]]
         out_specs = [pl.BlockSpec((dp, blk), lambda i: (0, i)), pl.BlockSpec((blk,), lambda i: (i,))]
         base_fn, base_scal = oscillators.flat_planar(params.base, params.base_params)
-        kern = functools.partial(_kernel, d, len(mlp.layers(params.forward)) - 1, len(mlp.layers(params.backward)) - 1,
-                                 mp, method, plan, prec, split, f16, TANHS[tanh][1 if interp else 0], base_fn, len(base_scal), streams)
+        spec = _Spec(d=d, depth1=len(mlp.layers(params.forward)) - 1, depth2=len(mlp.layers(params.backward)) - 1, mp=mp,
+                     method=method, plan=plan, precision=prec, split=split, f16=f16, act=TANHS[tanh][1 if interp else 0],
+                     base_fn=base_fn, n_base=len(base_scal), streams=streams)
+        kern = functools.partial(_kernel, spec)
         kwargs = {}
         if on_gpu and not interp:
             from jax.experimental.pallas import triton as pltriton
