@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 
 from cpgjax import cycle as cyc
-from cpgjax.bench import metrics
+from cpgjax import demonstration, fit, shapes
+from cpgjax.bench import afo, dmp, metrics, peers, report
+from cpgjax.cli import main
 
 
 def _circle(r=1.0, n=512, phase0=0.0, center=(0.0, 0.0)):
@@ -72,11 +74,7 @@ def test_recovery_time_and_returns():
 
 
 def test_perturbations_are_normal_pushes_of_the_given_sizes():
-    from cpgjax import fit, shapes
-
     demo = shapes.make_demo("bean", noise=0.0, jitter=0.0, transient=0.0)
-    from cpgjax import demonstration
-
     cf = demonstration.extract_cycle(demo, 100.0)
     norm = metrics.Normaliser(*fit.normalisation(cf.cycle.coef))
     p = metrics.perturbations(cf.cycle, norm, (0.02, 0.1), phases=4)
@@ -99,8 +97,6 @@ def test_afo_learns_the_frequency_of_a_sine():
     1e-6 from 250 s on. 240 estimated periods (200 s) leave a margin of ~100x on the 1 % tolerance, while a
     pool that did not learn keeps its 20 % error.
     """
-    from cpgjax.bench import afo
-
     rate, f = 100.0, 1.0
     t = np.arange(int(220 * rate)) / rate  # 220 s: learning (240 estimated periods = 200 s) never repeats it
     x = np.stack([np.sin(2 * np.pi * f * t), 0.5 * np.cos(2 * np.pi * f * t)], 1)
@@ -114,8 +110,6 @@ def test_afo_learns_the_frequency_of_a_sine():
 
 
 def test_afo_pool_reproduces_harmonics_and_push_moves_the_output_exactly():
-    from cpgjax.bench import afo
-
     rate = 200.0
     t = np.arange(int(60 * rate)) / rate
     w = 2 * np.pi / 1.0
@@ -137,8 +131,6 @@ def test_afo_pool_reproduces_harmonics_and_push_moves_the_output_exactly():
 
 
 def test_afo_pool_is_no_larger_than_the_recording_resolves():
-    from cpgjax.bench import afo
-
     rate = 20.0  # 20 samples a period: at most 9 harmonics
     t = np.arange(200) / rate
     x = np.stack([np.sin(2 * np.pi * t), np.cos(2 * np.pi * t)], 1)
@@ -150,8 +142,6 @@ def test_afo_pool_is_no_larger_than_the_recording_resolves():
 
 def test_dmp_batch_step_is_pydmps_step():
     pytest.importorskip("pydmps")
-    from cpgjax.bench import dmp
-
     t = np.arange(300) / 100.0
     x = np.stack([np.sin(2 * np.pi * t / 2), np.cos(2 * np.pi * t / 2) ** 3], 1)
     f = dmp.fit(x, 100.0, 2.0, 0, 50)
@@ -163,8 +153,6 @@ def test_dmp_batch_step_is_pydmps_step():
 
 def test_dmp_reproduces_a_period_and_returns_after_a_push():
     pytest.importorskip("pydmps")
-    from cpgjax.bench import dmp
-
     rate, period = 100.0, 2.0
     t = np.arange(int(3 * period * rate)) / rate
     x = np.stack([np.cos(2 * np.pi * t / period), 0.6 * np.sin(2 * np.pi * t / period)], 1)
@@ -186,9 +174,6 @@ def test_dmp_reproduces_a_period_and_returns_after_a_push():
 # ---------------------------------------------------------------- the suite
 
 def test_suite_demos_and_quick_pick():
-    from cpgjax import shapes
-    from cpgjax.bench import peers
-
     demos, notes = peers.suite()
     names = [d.name for d in demos]
     for s in ("ellipse", "bean", "heart") + tuple(shapes.CORNER_SHAPES):
@@ -206,8 +191,6 @@ def test_suite_demos_and_quick_pick():
 
 
 def test_report_marks_the_best_and_records_refusals():
-    from cpgjax.bench import report
-
     rec = {"recovery": {"2%": {"returned_fraction": 1.0, "median": 0.05}, "all_returned": True}, "drift": 0.0,
            "frechet": 0.01, "dtw": 0.01, "period_error": 0.0, "fit_seconds": 1.0, "steps_per_second": 1e5, "extra": {}}
     results = {"command": "x", "settings": {"methods": {"cpgjax_hopf": "cpgjax Hopf", "dmp_50": "DMP 50"}, "vdp_demos": [],
@@ -230,8 +213,6 @@ def test_report_marks_the_best_and_records_refusals():
 
 
 def test_cli_refuses_bad_outputs_and_arguments(tmp_path, capsys):
-    from cpgjax.cli import main
-
     demo = tmp_path / "d.npy"
     np.save(demo, np.zeros((10, 2)))
     assert main(["bench", "peers", "--no-suite"]) == 2
@@ -248,12 +229,9 @@ def test_cli_refuses_bad_outputs_and_arguments(tmp_path, capsys):
 @pytest.mark.slow
 def test_quick_suite_end_to_end(tmp_path):
     """`cpgjax bench peers --quick`: every file written, every method recorded (a number or a refusal), the report
-    built from results.json. About 2 minutes on 2 CPU cores (116 s measured, another job running beside it)."""
+    built from results.json. About 2 minutes on 2 CPU cores."""
     pytest.importorskip("pydmps")
     pytest.importorskip("similaritymeasures")
-    from cpgjax.bench import report
-    from cpgjax.cli import main
-
     out = tmp_path / "out"
     assert main(["bench", "peers", "--quick", "--no-progress", "--out", str(out)]) == 0
     res = json.loads((out / "results.json").read_text())
@@ -280,9 +258,6 @@ def test_user_demo_alone(tmp_path):
     """A user's CSV (header, no time column) with --no-suite: both cpgjax bases run on it."""
     pytest.importorskip("pydmps")
     pytest.importorskip("similaritymeasures")
-    from cpgjax import shapes
-    from cpgjax.cli import main
-
     user = tmp_path / "my loop.csv"
     np.savetxt(user, shapes.make_demo("ellipse", loops=4, noise=0.005, seed=5), delimiter=",", header="a,b", comments="")
     out = tmp_path / "out"

@@ -4,7 +4,10 @@ from __future__ import annotations
 import shlex
 import sys
 
+from cpgjax.bench import peers
+from cpgjax.cli import main as cli_main
 from cpgjax.cli_args import positive, seed_arg
+from cpgjax.errors import InputError
 
 DEFAULT_OUT = "cpgjax-bench-peers"
 
@@ -34,12 +37,9 @@ def register(subparsers):
 
 
 def run_peers(args) -> int:
-    from cpgjax.bench import peers
-    from cpgjax.errors import InputError
-
     try:
-        import pydmps  # noqa: F401
-        import similaritymeasures  # noqa: F401
+        import pydmps  # noqa: F401  # optional (the bench extra): checked when the bench runs, not by every command
+        import similaritymeasures  # noqa: F401  # optional (the bench extra): checked when the bench runs
     except ImportError as e:
         raise InputError(f"cpgjax bench peers needs the bench extra ({e.name} is missing): pip install -e '.[bench]'") from None
     if args.no_suite and not args.demos:
@@ -62,6 +62,4 @@ def run_peers(args) -> int:
 
 def main(argv=None) -> int:
     """``python benchmarks/peers.py [args]`` is ``cpgjax bench peers [args]``."""
-    from cpgjax.cli import main as cli_main
-
     return cli_main(["bench", "peers", *(sys.argv[1:] if argv is None else argv)])

@@ -28,7 +28,7 @@ from cpgjax.errors import InputError
 
 def _pydmps():
     try:
-        from pydmps.dmp_rhythmic import DMPs_rhythmic
+        from pydmps.dmp_rhythmic import DMPs_rhythmic  # optional peer (the bench extra): refused in one line if missing
     except ImportError:
         raise InputError("the DMP peer needs pydmps: pip install -e '.[bench]'") from None
     return DMPs_rhythmic

@@ -50,7 +50,7 @@ def align(points: np.ndarray, start: np.ndarray) -> np.ndarray:
 
 
 def frechet_dtw(points: np.ndarray, reference: cyc.Cycle, n: int = 200) -> dict:
-    import similaritymeasures as sm
+    import similaritymeasures as sm  # optional (the bench extra), needed only for these two measures
 
     size = cyc.size(reference)
     ref = resample_closed(cyc.sample(reference, 2048), n)
@@ -115,7 +115,7 @@ def distance_to_cycle(tracks: np.ndarray, cycle_points: np.ndarray, upsample: in
     """Distance of every track point [B, n, D] to the closed curve [m, D] (nearest vertex of the curve
     upsampled ``upsample`` x by linear interpolation: within a small fraction of its spacing of the exact
     polyline distance)."""
-    from scipy.spatial import cKDTree
+    from scipy.spatial import cKDTree  # SciPy's spatial module only when tracks are measured
 
     c = np.asarray(cycle_points, float)
     nxt = np.roll(c, -1, axis=0)

@@ -18,12 +18,12 @@ def _projection(ref: np.ndarray):
 
 
 def demo_figure(path: str, demo, plots: dict, labels: dict) -> None:
-    import matplotlib
+    import matplotlib  # matplotlib only when a figure is drawn
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # matplotlib only when a figure is drawn
 
-    from cpgjax.plots import savefig
+    from cpgjax.plots import savefig  # imports matplotlib.pyplot at its top
 
     base = plots["_demo"]
     proj, axes_names = _projection(base["reference"])
