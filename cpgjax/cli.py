@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+from importlib import metadata
 
 from cpgjax.errors import InputError
 
@@ -23,8 +24,6 @@ COMMAND_MODULES = (
 
 
 def _version() -> str:
-    from importlib import metadata
-
     try:
         return metadata.version("cpgjax")
     except metadata.PackageNotFoundError:

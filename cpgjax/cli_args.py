@@ -6,6 +6,7 @@ import argparse
 import numpy as np
 
 from cpgjax import files
+from cpgjax import model as model_io
 from cpgjax.errors import InputError
 
 
@@ -44,7 +45,6 @@ def add_base_option(p) -> None:
 
 
 def open_model(args, attr: str = "model"):
-    from cpgjax import model as model_io  # JAX loads with it: only the commands that open a model pay for it
 
     return model_io.load(getattr(args, attr), base_file=getattr(args, "base_file", None))
 

@@ -6,7 +6,8 @@ import sys
 
 import numpy as np
 
-from cpgjax import files
+from cpgjax import demonstration, files, fit, oscillators, report
+from cpgjax import model as model_io
 from cpgjax.cli_args import MAX_CHECK_GRID, PLOT_SUFFIXES, add_base_option, dump_json, open_model, positive, seed_arg
 from cpgjax.errors import InputError
 from cpgjax.simulate import simulate
@@ -27,9 +28,6 @@ def demo_rate(rec, given: str | None, path: str) -> float:
 
 
 def cmd_fit(args) -> int:
-    from cpgjax import demonstration, fit, oscillators
-    from cpgjax import model as model_io
-
     files.check_output(args.out, "model", inputs=(args.demo, args.base), suffixes=(".npz",))
     rec = demonstration.read(args.demo)
     rate = demo_rate(rec, args.rate, args.demo)
@@ -90,8 +88,6 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_check(args) -> int:
-    from cpgjax import report
-
     if args.plot is not None:
         files.check_output(args.plot, "plot", inputs=(args.model, args.base_file), suffixes=PLOT_SUFFIXES)
     if not 4 <= args.grid <= MAX_CHECK_GRID:
@@ -99,7 +95,7 @@ def cmd_check(args) -> int:
     m = open_model(args)
     rep = report.check(m, grid=args.grid, seed=args.seed)
     if args.plot:
-        from cpgjax import plots
+        from cpgjax import plots  # matplotlib (~0.4 s) only when a plot is asked for
 
         plots.save_model_figure(m, args.plot)
     if args.json:
@@ -112,8 +108,6 @@ def cmd_check(args) -> int:
 
 
 def cmd_trust_base(args) -> int:
-    from cpgjax import oscillators
-
     if not args.file.endswith(".py") or not os.path.isfile(args.file):
         raise InputError(f"{args.file!r} is not an existing .py file; give the oscillator's source file")
     digest = oscillators.trust(args.file)
@@ -122,7 +116,7 @@ def cmd_trust_base(args) -> int:
 
 
 def cmd_demo(args) -> int:
-    from cpgjax.imitation import pipeline
+    from cpgjax.imitation import pipeline  # MuJoCo, MJX and OpenCV (~3 s) only for the demo
 
     out = args.out
     files.check_out_dir(out, (), pipeline.OUTPUT_FILES)

@@ -26,6 +26,7 @@ import sys
 from typing import NamedTuple
 
 import numpy as np
+from tqdm import tqdm
 
 from cpgjax import cycle as cyc
 from cpgjax.errors import InputError
@@ -195,8 +196,6 @@ class _Stages:
     """A one-line progress note on stderr, shown only once extraction has taken ``_PROGRESS_AFTER_S``."""
 
     def __init__(self, name, rows, total):
-        from tqdm import tqdm
-
         self.bar = tqdm(total=total, desc=f"{name}: extracting the cycle from {rows} samples", unit="stage",
                         delay=_PROGRESS_AFTER_S, leave=False, file=sys.stderr, disable=False)
 

@@ -18,6 +18,8 @@ import json
 import math
 import os
 import tempfile
+
+import numpy as np
 from typing import Iterable, Iterator
 
 from cpgjax.errors import InputError
@@ -169,7 +171,5 @@ def write_text(path: str, text: str) -> None:
 
 
 def save_npy(path: str, array) -> None:
-    import numpy as np
-
     with atomic_open(path, "wb") as f:
         np.save(f, array, allow_pickle=False)

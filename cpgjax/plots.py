@@ -8,10 +8,12 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
+from cpgjax import basin, files  # noqa: E402
 from cpgjax import cycle as cyc  # noqa: E402
-from cpgjax import files  # noqa: E402
+from cpgjax.basin import plots as basin_plots  # noqa: E402
 from cpgjax.simulate import simulate  # noqa: E402
 
 
@@ -27,7 +29,6 @@ def savefig(fig, path: str, dpi: int = 110) -> None:
 
 def plot_projections(axes, model, tracks: np.ndarray | None = None):
     """N-D models: desired and learned cycles (and tracks) in joint-pair projections."""
-    from cpgjax import basin
 
     demo = cyc.sample(model.cycle, 512)
     ref = basin.reference_cycle(model)
@@ -46,10 +47,6 @@ def plot_projections(axes, model, tracks: np.ndarray | None = None):
 
 def save_model_figure(model, path: str) -> None:
     """2-D: the Fig. 5 view. N-D: projections with tracks from around the tube."""
-    import jax
-
-    from cpgjax import basin
-    from cpgjax.basin import plots as basin_plots
 
     if model.dim == 2:
         fig, ax = plt.subplots(figsize=(6.5, 6))

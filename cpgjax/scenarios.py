@@ -11,6 +11,10 @@ import os
 import time
 from typing import NamedTuple
 
+from cpgjax import files, fit, plots, report, shapes
+from cpgjax import model as model_io
+from cpgjax.basin import plots as basin_plots
+from cpgjax.plots import plt
 
 
 class Fig5Config(NamedTuple):
@@ -32,11 +36,6 @@ def fig5_config(**overrides) -> Fig5Config:
 
 def fig5(cfg: Fig5Config, out_dir: str) -> dict:
     """Fit every (shape, base) pair, write fig5.png, fig5.json and the models; return the summary."""
-    import matplotlib.pyplot as plt
-
-    from cpgjax import files, fit, model as model_io, plots, report, shapes
-    from cpgjax.basin import plots as basin_plots
-
     os.makedirs(out_dir, exist_ok=True)
     pairs = [(s, b) for s in cfg.shapes for b in cfg.bases]
     fig, axes = plt.subplots(len(cfg.shapes), len(cfg.bases), figsize=(5.2 * len(cfg.bases), 5 * len(cfg.shapes)), squeeze=False)

@@ -1,8 +1,19 @@
-"""The package's structure: imports flow one way (no cycle, counting imports inside functions)."""
+"""The package's structure, read as a newcomer reads it.
+
+- imports flow one way: no cycle, counting imports inside functions;
+- an import inside a function is only for a heavy or optional dependency, and says why on its line;
+- no module over 400 lines (the GPU kernel excepted: one kernel reads best whole) and no function
+  over 80 lines;
+- comments explain the code: no lab notebook (session numbers, dated runs, machine names) in it;
+  figures and where they were measured belong in the README and docs/.
+"""
 from __future__ import annotations
 
 import ast
+import io
 import os
+import re
+import tokenize
 
 ROOT = os.path.join(os.path.dirname(__file__), "..", "cpgjax")
 
@@ -84,3 +95,69 @@ def test_no_import_cycles():
 def test_the_cycle_finder_finds_cycles():
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
     assert _cycles({"a": {"b"}, "b": set()}) == []
+
+
+MAX_MODULE_LINES = 400
+MAX_FUNCTION_LINES = 80
+LONG_MODULES_ALLOWED = {"cpgjax.basin.kernels"}  # the Pallas kernel and its precision forms, one file
+
+
+def test_no_module_over_400_lines_and_no_function_over_80():
+    long_modules, long_functions = [], []
+    for mod, path in _modules().items():
+        text = open(path).read()
+        if text.count("\n") > MAX_MODULE_LINES and mod not in LONG_MODULES_ALLOWED:
+            long_modules.append(f"{mod}: {text.count(chr(10))} lines")
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                n = node.end_lineno - node.lineno + 1
+                if n > MAX_FUNCTION_LINES:
+                    long_functions.append(f"{mod}.{node.name}: {n} lines")
+    assert long_modules == [] and long_functions == []
+
+
+def _comments(text: str) -> dict[int, str]:
+    return {tok.start[0]: tok.string for tok in tokenize.generate_tokens(io.StringIO(text).readline)
+            if tok.type == tokenize.COMMENT}
+
+
+def _local_imports_without_reason(path: str) -> list[str]:
+    text = open(path).read()
+    comments = _comments(text)
+    out = []
+    seen = set()
+    for fn in ast.walk(ast.parse(text)):
+        if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            continue
+        for node in ast.walk(fn):
+            if isinstance(node, (ast.Import, ast.ImportFrom)) and node.lineno not in seen:
+                seen.add(node.lineno)
+                reason = " ".join(comments.get(k, "") for k in range(node.lineno, node.end_lineno + 1))
+                if len(reason.lstrip("# ").split()) < 3:  # a reason is words, not a bare noqa
+                    out.append(f"{path}:{node.lineno}")
+    return out
+
+
+def test_imports_inside_functions_say_why():
+    missing = [loc for path in _modules().values() for loc in _local_imports_without_reason(path)]
+    assert missing == [], "an import inside a function needs a reason on its line (a heavy or optional dependency)"
+
+
+def test_the_local_import_check_sees_a_bare_one(tmp_path):
+    f = tmp_path / "m.py"
+    f.write_text("def a():\n    import cv2\n\n\ndef b():\n    import cv2  # OpenCV only when a video is written\n")
+    assert _local_imports_without_reason(str(f)) == [f"{f}:2"]
+
+
+LAB_NOTEBOOK = re.compile(r"\bsession \d+|\b20\d\d-\d\d-\d\d\b|\b[HA]100\b|\bH200\b|\bthis VM\b|\b2-core\b", re.I)
+
+
+def test_comments_and_docstrings_are_not_a_lab_notebook():
+    found = []
+    for path in _modules().values():
+        text = open(path).read()
+        docs = [ast.get_docstring(n) or "" for n in ast.walk(ast.parse(text))
+                if isinstance(n, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef))]
+        for chunk in list(_comments(text).values()) + docs:
+            found += [f"{path}: {m.group(0)!r}" for m in LAB_NOTEBOOK.finditer(chunk)]
+    assert found == []

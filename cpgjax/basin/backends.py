@@ -16,7 +16,7 @@ from cpgjax.basin import fused, kernels, native
 
 def pallas_available() -> bool:
     try:
-        from jax.experimental import pallas  # noqa: F401
+        from jax.experimental import pallas  # noqa: F401 - a probe: some JAX builds lack Pallas
     except Exception:  # pragma: no cover - depends on the install
         return False
     return True

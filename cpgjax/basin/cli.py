@@ -4,7 +4,12 @@ from __future__ import annotations
 import math
 import os
 
+import jax
+
+from cpgjax import basin, files
+from cpgjax.basin import plots
 from cpgjax.cli_args import PLOT_SUFFIXES, add_base_option, dump_json, memory_arg, open_model, seed_arg
+from cpgjax.errors import InputError
 
 
 def _use_all_cpu_cores():
@@ -12,8 +17,6 @@ def _use_all_cpu_cores():
     sweep's sharding uses every core. A user's own XLA_FLAGS/JAX settings win."""
     if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
         return
-    import jax
-
     try:
         n = len(os.sched_getaffinity(0))
     except AttributeError:  # pragma: no cover - not Linux
@@ -56,10 +59,6 @@ def register(subparsers):
 
 def run(args) -> int:
     _use_all_cpu_cores()
-    from cpgjax import basin
-    from cpgjax import files
-    from cpgjax.errors import InputError
-
     if args.plot is not None:
         files.check_output(args.plot, "plot", inputs=(args.model, args.base_file), suffixes=PLOT_SUFFIXES)
     if args.grid < 2 or args.starts < 1:
@@ -100,13 +99,9 @@ def run(args) -> int:
 
 
 def _save_plot(path, model, res, starts):
-    import matplotlib
+    from cpgjax import plots as figures  # matplotlib (~0.4 s, headless Agg) only when a plot is asked for
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from cpgjax.basin import plots
-    from cpgjax.plots import savefig
+    plt = figures.plt
 
     two = model.dim == 2
     fig, axes = plt.subplots(1, 2 if two else 1, figsize=(12 if two else 6, 5.5), squeeze=False)
@@ -116,4 +111,4 @@ def _save_plot(path, model, res, starts):
     plots.plot_basin(axes[0, -1], res, starts, period=model.period)
     axes[0, -1].set_title(f"basin: {100 * res.converged.mean():.1f} % converged")
     fig.tight_layout()
-    savefig(fig, path, dpi=120)
+    figures.savefig(fig, path, dpi=120)

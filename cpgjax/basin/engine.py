@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, PartitionSpec as P
+from tqdm.auto import tqdm
 
 from cpgjax import cpg, orbit
 from cpgjax import cycle as cyc
@@ -252,8 +253,6 @@ def sweep(model, starts, *, duration: float | None = None, dt: float | None = No
     n_chunks = -(-n // chunk)
     bar = None
     if progress or (progress is None and n_chunks > 4 and sys.stderr.isatty()):
-        from tqdm.auto import tqdm
-
         bar = tqdm(total=n, unit="start", unit_scale=True, desc="basin sweep", leave=False)
     args = (st.params, poly, jnp.float32(tol_abs), jnp.float32(dt))
     # Keep one chunk in flight while the previous one's results come back to the host.

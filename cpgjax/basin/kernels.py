@@ -10,7 +10,7 @@ D-wide first and last layers are broadcast multiply-adds and row reductions
 
 Precision of the hidden GEMMs (``precision``):
 
-- ``"f16x3"`` (the default since session 9, ``DEFAULT_PRECISION``): three fp16 tensor-core products with float32 accumulation, the
+- ``"f16x3"`` (the default, ``DEFAULT_PRECISION``): three fp16 tensor-core products with float32 accumulation, the
   same split as tf32x3 (fp16 and TF32 both keep 11 significant bits) at twice
   its tensor-core rate: each hidden kernel is scaled by a power of two into
   fp16's range and split once per sweep into a high part and a low part
@@ -32,12 +32,11 @@ Precision of the hidden GEMMs (``precision``):
 multiply-adds and one division), ``"exp"`` (1 - 2/(exp(2x) + 1), one exp and
 one IEEE division), ``"mufu"`` (the same formula as inline PTX: ex2.approx and
 rcp.approx on the special-function unit; absolute error a few float32 ulps of 1;
-the default since session 8: against a float64 rollout it ends as close as the
-fp32 XLA reference does, closer than libdevice, README) or ``"approx"`` (PTX
+the default: against a float64 rollout it ends as close as the fp32 XLA
+reference does, closer than libdevice, docs/basin.md) or ``"approx"`` (PTX
 tanh.approx.f32, relative error ~2^-11: a speed bound, not float32 accuracy).
-``"f16x3"``'s first H200 run (session 8) lost the activations' low parts (a compiler
-folded f32(f16(h)) back to h); since both splits round by masking bits, one H100
-(session 9) measured it float32-accurate: 1.9e-4 from a float64 rollout at width 64.
+Both fp16 splits round by masking bits, not by a cast round trip a compiler may
+fold away (``f32(f16(h))`` back to ``h`` would lose the low parts).
 
 Everything else (the base step, the checkpoint distances) is float32.
 Off GPU the kernel runs in Pallas interpret mode: a correctness check, not a
@@ -60,7 +59,7 @@ from cpgjax.maps import mlp
 VERTEX_CHUNK = 32  # polyline vertices per distance pass (keeps [block, chunk] tensors in registers)
 
 
-SMEM_BYTES = 200 * 1024  # shared memory a program may use (an H100 has 227 KiB per block)
+SMEM_BYTES = 200 * 1024  # shared memory a program may use (Hopper GPUs have 227 KiB per block)
 
 
 def smem_bytes(params, precision: str = "tf32x3", block: int | None = None) -> int:
@@ -76,7 +75,7 @@ def smem_bytes(params, precision: str = "tf32x3", block: int | None = None) -> i
 
 
 def default_block(width: int) -> int:
-    """Starts per program: 64 (fastest on an H100 for widths 32 and 64, benchmarks/basin_throughput.py)."""
+    """Starts per program: 64, the fastest for widths 32 and 64 (benchmarks/basin_throughput.py, docs/basin.md)."""
     return 64
 
 
@@ -99,10 +98,8 @@ def _pow2(n: int) -> int:
 
 
 PRECISIONS = ("tf32x3", "f16x3", "tf32x3split", "highest", "tf32")
-# Default since session 9: on one H100 at width 64 f16x3 + mufu ran 4.04 G steps/s (2^21 starts; 3.89 at
-# 2^20), 6.9e-5 from a float64 rollout (the fp32 reference: 8.0e-5); tf32x3 + mufu 2.87 G/s. At 2^20: 1.9e-4 from a
-# float64 rollout (the fp32 XLA reference: 2.5e-4); tf32x3 + mufu 2.79 G/s, 1.2e-4
-# (benchmarks/results/basin_h100_2026-12-14.*). Its resident weights also fit at width 128.
+# The default: the fastest float32-accurate form (it ends as close to a float64 rollout as the fp32 XLA
+# reference; throughput and accuracy figures in docs/basin.md), and its resident weights fit at width 128.
 DEFAULT_PRECISION = "f16x3"
 
 
@@ -140,7 +137,7 @@ def f16_split(w):
 
 def _f16_parts(h):
     # hi by masking h to 11 significant bits (as _tf32_hi), not as f32(f16(h)): a compiler may
-    # fold that round trip back to h (Triton did, on an H200: lo came out 0).
+    # fold that round trip back to h (lo would come out 0).
     hi = _tf32_hi(h)
     return hi.astype(jnp.float16), ((h - hi) * F16_LO).astype(jnp.float16)
 
@@ -153,7 +150,7 @@ def _tanh_exp(x):
 # 1 - 2 / (2^(2x log2 e) + 1) on the special-function unit: two MUFU ops (ex2, rcp,
 # each within ~1 ulp) and three FMA-pipe ops, no branch. Absolute error a few
 # float32 ulps of 1 everywhere; near x = 0 that is more than libdevice's tanhf,
-# whose error there is relative. H100 sweeps ran 21-29 % faster with it (README).
+# whose error there is relative. GPU sweeps run faster with it (docs/basin.md).
 # x -> +inf: 2^x = inf, rcp = 0, tanh = 1; x -> -inf: 2^x = 0, tanh = -1 (no NaN).
 _MUFU_TANH_PTX = """{
 .reg .f32 e;
@@ -166,7 +163,7 @@ fma.rn.ftz.f32 $0, e, 0fC0000000, 0f3F800000;
 
 
 def _tanh_mufu(x):
-    from jax.experimental.pallas import triton as pltriton
+    from jax.experimental.pallas import triton as pltriton  # Pallas' Triton backend: the GPU path only
 
     [y] = pltriton.elementwise_inline_asm(_MUFU_TANH_PTX, args=[x], constraints="=f,f", pack=1,
                                           result_shape_dtypes=[jax.ShapeDtypeStruct(x.shape, x.dtype)])
@@ -178,7 +175,7 @@ def _tanh_mufu_emulated(x):  # the same formula for interpret mode (no PTX off G
 
 
 def _tanh_approx(x):
-    from jax.experimental.pallas import triton as pltriton
+    from jax.experimental.pallas import triton as pltriton  # Pallas' Triton backend: the GPU path only
 
     return pltriton.approx_tanh(x)
 
@@ -405,7 +402,7 @@ def chunk_fn(method: str, plan, block: int | None = None, precision: str | None 
         kern = functools.partial(_kernel, spec)
         kwargs = {}
         if on_gpu and not interp:
-            from jax.experimental.pallas import triton as pltriton
+            from jax.experimental.pallas import triton as pltriton  # Pallas' Triton backend: the GPU path only
 
             kwargs["compiler_params"] = pltriton.CompilerParams(num_warps=num_warps, num_stages=1)
         qo, far = pl.pallas_call(

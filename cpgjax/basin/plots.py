@@ -107,7 +107,7 @@ def plot_basin(ax, result, starts, *, period: float, cmap: str = "viridis", vmax
         raise InputError(f"{len(starts)} starts given for a sweep of {len(result.converged)}")
     t = np.where(result.converged, result.time_to_converge / period, np.nan)
     vmax = float(np.nanmax(t)) if vmax is None and np.isfinite(t).any() else (vmax or 1.0)
-    import matplotlib
+    import matplotlib  # the caller's axes loaded it; `import cpgjax.basin` stays free of it
 
     cm = matplotlib.colormaps[cmap].with_extremes(bad="0.85")
     n = _as_grid(starts)
