@@ -83,8 +83,9 @@ def _unflat(arrays, prefix):
     return tree
 
 
-def save(path: str, model: Model) -> None:
-    """Write the model atomically (see :mod:`cpgjax.files`); its metadata as strict JSON (inf/nan -> null)."""
+def to_arrays(model: Model, prefix: str = "") -> dict[str, np.ndarray]:
+    """The model file's arrays, ``meta.json`` included, each key under ``prefix`` (e.g. ``"unit0/"``):
+    what :func:`save` writes, for embedding a model in another archive (:func:`from_arrays` reads it back)."""
     p = model.params
     meta = dict(model.meta)
     meta.update(format=FORMAT, version=VERSION, dim=model.dim, period=model.period,
@@ -97,6 +98,12 @@ def save(path: str, model: Model) -> None:
     arrays["cycle/coef"] = np.asarray(model.cycle.coef, np.float64)
     for k in ("phase", "inner", "outer"):
         arrays[f"margins/{k}"] = np.asarray(model.margins[k], np.float64)
+    return {prefix + k: v for k, v in arrays.items()}
+
+
+def save(path: str, model: Model) -> None:
+    """Write the model atomically (see :mod:`cpgjax.files`); its metadata as strict JSON (inf/nan -> null)."""
+    arrays = to_arrays(model)
     with files.atomic_open(path, "wb") as f:
         np.savez(f, **arrays)
 
@@ -119,6 +126,11 @@ def _read(path: str) -> tuple[dict, dict]:
             arrays = {k: z[k] for k in z.files}
     except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as e:
         raise _bad(path, f"is corrupt ({type(e).__name__})") from None
+    return _parse(arrays, path)
+
+
+def _parse(arrays: dict, path: str) -> tuple[dict, dict]:
+    """The arrays without ``meta.json``, and that metadata parsed and checked."""
     if "meta.json" not in arrays:
         raise _bad(path, "is not a cpgjax model (no meta.json)")
     try:
@@ -169,7 +181,17 @@ def load(path: str, base_file: str | None = None) -> Model:
 
     ``base_file``: the user's oscillator file, for a model fitted on one (checked against the stored hash).
     """
-    arrays, meta = _read(path)
+    return _build(*_read(path), path, base_file)
+
+
+def from_arrays(arrays: dict, prefix: str = "", where: str = "model", base_file: str | None = None) -> Model:
+    """The model whose :func:`to_arrays` arrays are the keys of ``arrays`` under ``prefix``, checked as
+    :func:`load` checks a file; a malformed one is one line naming ``where`` (e.g. "net.npz unit 2")."""
+    mine = {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
+    return _build(*_parse(mine, where), where, base_file)
+
+
+def _build(arrays: dict, meta: dict, path: str, base_file: str | None) -> Model:
     d = meta.get("dim")
     if not isinstance(d, int) or isinstance(d, bool) or not 2 <= d <= 4096:
         raise _bad(path, f"has dim {d!r}, not a whole number >= 2")
