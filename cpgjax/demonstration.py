@@ -61,7 +61,7 @@ def _sq(v):
     return np.einsum("ij,ij->i", v, v)
 
 
-def _recurrence(y, lag, stride=1):
+def recurrence(y, lag, stride=1):
     """Per start t (every ``stride``-th sample): the distance from y(t) to the path between 0.85 and 1.15 lags later.
 
     Spatial, so loops drawn at different speeds still count as returns. Windows wider than ``_REC_SHIFTS``
@@ -115,7 +115,7 @@ def estimate_period(x: np.ndarray, name: str = "demo") -> float:
     q = max(1, int(peaks[0] // _MAX_PERIOD_SAMPLES))
     yq = y[::q]
     stride = max(1, -(-len(yq) // _REC_STARTS))
-    rec = [float(np.median(_recurrence(yq, L / q, stride))) for L in peaks]
+    rec = [float(np.median(recurrence(yq, L / q, stride))) for L in peaks]
     best = min(rec)
     if not np.isfinite(best):
         raise InputError(f"{name}: fewer than 1.5 periods recorded; record at least 1.5 (better 4+) loops")
@@ -227,7 +227,7 @@ def _extract(x, rate, name, stage):
         x, p, rate = x[::q], p / q, rate / q
     y = _standardise(x)
     # Transient: the stretch at the start whose state the path does not come back to a loop later.
-    e = _recurrence(y[: _HEAD_ROWS + int(np.ceil(1.15 * p))], p)
+    e = recurrence(y[: _HEAD_ROWS + int(np.ceil(1.15 * p))], p)
     w = max(1, int(p) // 10)
     e_s = _forward_mean(e, w)
     thr = 2.0 * float(np.median(e_s)) + 0.05

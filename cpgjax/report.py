@@ -60,10 +60,10 @@ def recovery(model_n: Model, n: int, key) -> dict:
     return {"starts": int(len(disp)), "displacement": [0.02, 0.05],
             "recovered_fraction": float(np.mean(rec.converged)),
             "in_band_fraction": float(np.mean(basin.in_band(model_n, disp))),
-            "median": _quantile(t, 0.5), "p90": _quantile(t, 0.9), "max": float(np.max(t))}
+            "median": quantile(t, 0.5), "p90": quantile(t, 0.9), "max": float(np.max(t))}
 
 
-def _quantile(t: np.ndarray, q: float) -> float:
+def quantile(t: np.ndarray, q: float) -> float:
     """np.quantile's linear rule, but inf (a start that did not recover) between two infs stays inf, not nan."""
     s = np.sort(t)
     pos = q * (len(s) - 1)

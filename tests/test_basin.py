@@ -164,10 +164,10 @@ def test_warm_up_compiles_what_a_small_sweep_runs():
     stand_in = circle_model(width=16, seed=2)  # other weights, same shapes
     kw = dict(duration=0.6, method="rk4", tol=0.02)
     engine.warm_up(stand_in, 50, **kw)
-    run = engine._setup(m, 50, **kw).run
-    before = run._cache_size()
+    st = engine.setup(m, 50, **kw)
+    before = st.compiled()
     assert before >= 1
     basin.sweep(m, basin.box_starts(m, 50, key=0), **kw)
-    assert run._cache_size() == before
+    assert st.compiled() == before
     with pytest.raises(ValueError, match="at most"):
         engine.warm_up(m, engine.SMALL_SWEEP + 1)

@@ -95,7 +95,7 @@ def test_f16_split_keeps_float32_accuracy():
     hi, lo, inv = kernels.f16_split(jnp.zeros((4, 4), jnp.float32))  # all-zero kernel: no NaN scale
     assert float(inv) == 2.0 ** -kernels.F16_TOP and not np.asarray(hi, np.float32).any()
     h = jnp.tanh(jnp.asarray(rng.normal(size=(64, 64)) * 3, jnp.float32))
-    a, b = kernels._f16_parts(h)
+    a, b = kernels.f16_parts(h)
     assert np.abs(np.asarray(a, np.float64) + np.asarray(b, np.float64) / kernels.F16_LO - np.asarray(h)).max() <= 2.0 ** -24
 
 
@@ -211,5 +211,5 @@ def test_kernel_falls_back_where_its_weights_overflow_shared_memory(monkeypatch)
     assert kernels.supports(ref_mod.as_f32(wide.params), {"precision": "f16x3"})  # fp16 halves: 128 KiB
     assert kernels.supports(ref_mod.as_f32(wide.params))  # ... the default
     monkeypatch.setattr(backends, "pick", lambda backend, method: "pallas")  # as on a GPU
-    assert engine._setup(wide, 64, options={"precision": "tf32x3"}).backend == "xla"
-    assert engine._setup(narrow, 64, options={"precision": "tf32x3"}).backend == "pallas"
+    assert engine.setup(wide, 64, options={"precision": "tf32x3"}).backend == "xla"
+    assert engine.setup(narrow, 64, options={"precision": "tf32x3"}).backend == "pallas"

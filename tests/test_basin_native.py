@@ -75,21 +75,21 @@ def test_blocks_and_threads_do_not_change_results():
 
 def test_auto_takes_native_on_cpu_and_falls_back_where_it_cannot_run(monkeypatch):
     m = circle_model(width=16)
-    assert engine._setup(m, 8).backend == "native"
-    assert engine._setup(m, 10**6).backend == "native"
-    assert engine._setup(m, 8, options={"tile": 64}).backend == "xla"  # the xla path's knobs
+    assert engine.setup(m, 8).backend == "native"
+    assert engine.setup(m, 10**6).backend == "native"
+    assert engine.setup(m, 8, options={"tile": 64}).backend == "xla"  # the xla path's knobs
     odd = circle_model(width=12)  # not a multiple of the kernel's register block
     assert not native.supports(ref_mod.as_f32(odd.params))
-    assert engine._setup(odd, 4096).backend == "xla"
+    assert engine.setup(odd, 4096).backend == "xla"
     with pytest.raises(InputError, match="native sweep kernel runs"):
-        engine._setup(odd, 8, backend="native")
+        engine.setup(odd, 8, backend="native")
     with pytest.raises(InputError, match="takes no options"):
-        engine._setup(m, 8, backend="native", options={"tile": 64})
+        engine.setup(m, 8, backend="native", options={"tile": 64})
     monkeypatch.setattr(native, "_registered", lambda: (False, "no C++ compiler found"))
-    assert engine._setup(m, 4096).backend == "xla"
-    assert engine._setup(m, engine.COMPILE_BOUND).backend == "reference"  # compile-bound: as without the kernel
+    assert engine.setup(m, 4096).backend == "xla"
+    assert engine.setup(m, engine.COMPILE_BOUND).backend == "reference"  # compile-bound: as without the kernel
     with pytest.raises(InputError, match="not available: no C\\+\\+ compiler found"):
-        engine._setup(m, 8, backend="native")
+        engine.setup(m, 8, backend="native")
 
 
 def test_failed_build_leaves_nothing_in_the_cache(tmp_path, monkeypatch):
@@ -99,10 +99,10 @@ def test_failed_build_leaves_nothing_in_the_cache(tmp_path, monkeypatch):
     cache = tmp_path / "cache"
     monkeypatch.setenv("CXX", str(bad))
     monkeypatch.setenv("CPGJAX_CACHE_DIR", str(cache))
-    native._build.cache_clear()
+    native.build.cache_clear()
     try:
-        path, why = native._build()
+        path, why = native.build()
     finally:
-        native._build.cache_clear()
+        native.build.cache_clear()
     assert path is None and why == "compiling the native kernel failed: bad-cxx: error: no such flag"
     assert os.listdir(cache) == []

@@ -31,7 +31,7 @@ def _refused(path, match):
 def _count_work(monkeypatch):
     """Record the samples every Fourier fit and the starts x shifts every spatial-return scan work on."""
     work = {"fit": [], "rec": []}
-    fit_fourier, recurrence = dm.cyc.fit_fourier, dm._recurrence
+    fit_fourier, recurrence = dm.cyc.fit_fourier, dm.recurrence
 
     def counted_fit(phase, values, **kw):
         work["fit"].append(len(phase))
@@ -44,7 +44,7 @@ def _count_work(monkeypatch):
         return recurrence(y, lag, stride)
 
     monkeypatch.setattr(dm.cyc, "fit_fourier", counted_fit)
-    monkeypatch.setattr(dm, "_recurrence", counted_rec)
+    monkeypatch.setattr(dm, "recurrence", counted_rec)
     return work
 
 

@@ -61,7 +61,7 @@ def test_displaced_starts_sit_on_the_normals():
     band = margins.build(coef, n=256)
     osc = oscillators.get("hopf")
     cfg = fit.default_config()
-    tb = fit._tables(band, osc, osc.init(), cfg)
+    tb = fit.build_tables(band, osc, osc.init(), cfg)
     x = np.asarray(fit.displaced(jax.random.PRNGKey(0), tb, 512, 0.02, 0.05))
     r_plane = np.hypot(x[:, 0], x[:, 1])
     offset = np.hypot(r_plane - 1.0, x[:, 2])  # distance to the unit circle
@@ -110,8 +110,8 @@ def test_a_fit_that_cuts_a_tight_bend_is_mended():
 
     res = fit.fit(iflow_demo("Drums", 4), 100.0, name="Drums4", seed=3)
     info = res.model.meta["info"]
-    assert info["retries"] is not None and not fit._passes(info["retries"]["fits"][0]["check"])
-    assert fit._passes(info["check"]) and fit.check_warning(info, "d") is None
+    assert info["retries"] is not None and not fit.CheckRecord(**info["retries"]["fits"][0]["check"]).passes()
+    assert fit.CheckRecord(**info["check"]).passes() and fit.check_warning(info, "d") is None
     rep = report.check(res.model, grid=32, n_tube=256, n_recovery=200)
     assert rep["recovery"]["recovered_fraction"] == 1.0 and rep["recovery"]["median"] <= 0.10, rep["recovery"]
     assert rep["orbital_nrmse"] <= 0.005 and rep["hausdorff"] <= 0.02, rep
@@ -154,20 +154,20 @@ def test_compile_ahead_prepares_the_check_and_a_refinement_program_refines():
     osc = oscillators.get("hopf")
     bp = osc.init()
     t_base = osc.period(bp)
-    pr = fit._problem(band, osc, bp, cfg, t_base / 200, 2 * np.pi / t_base)
+    pr = fit.build_problem(band, osc, bp, cfg, t_base / 200, 2 * np.pi / t_base)
     make_model = fit.model_builder(cf.cycle, band, osc, bp, t_base / 200, 2 * np.pi / t_base, center, scale)
-    early = fit._Ahead(pr, cfg, make_model)
+    early = fit.CompileAhead(pr, cfg, make_model)
     early.cancel()  # at once: the pieces not yet started are skipped, and close() returns
     early.close()
-    assert not early._thread.is_alive() and early.wait("check") is None
-    ahead = fit._Ahead(pr, cfg, make_model)
+    assert not early.alive() and early.wait("check") is None
+    ahead = fit.CompileAhead(pr, cfg, make_model)
     assert ahead.wait("period") is None and ahead.stand_in is not None
     ahead.wait("check")  # the last piece: everything is compiled once it is
     ahead.close()
-    assert not ahead._thread.is_alive()
+    assert not ahead.alive()
     m = report.normalised(ahead.stand_in)
-    st = engine._setup(m, cfg.refine_check, duration=3 * m.period, **report.RECOVERY_SWEEP)
-    assert st.run._cache_size() >= 1
+    st = engine.setup(m, cfg.refine_check, duration=3 * m.period, **report.RECOVERY_SWEEP)
+    assert st.compiled() >= 1
     from cpgjax.maps import mlp
 
     program = fit.refine_program(pr, cfg, ahead.maps)
@@ -219,11 +219,13 @@ def test_cycle_gap_and_the_fit_warning():
         assert line.startswith("warning: Drums4.npy: ") and "--seed" in line and "\n" not in line
     # Fits and refinement candidates are ordered by the check: passing first, then recovery.
     ck = good["check"]
-    assert fit._check_score(ck) > fit._check_score(dict(ck, gap=0.03)) > fit._check_score(dict(ck, gap=0.03, recovered=0.99))
-    assert fit._refine_score(ck) > fit._refine_score(dict(ck, recovered=0.995, median=0.05))
-    assert fit._refine_score(ck) > fit._refine_score(dict(ck, median=0.07))
+    score = lambda c: fit.CheckRecord(**c).score()  # noqa: E731
+    refine_score = lambda c: fit.CheckRecord(**c).refine_score()  # noqa: E731
+    assert score(ck) > score(dict(ck, gap=0.03)) > score(dict(ck, gap=0.03, recovered=0.99))
+    assert refine_score(ck) > refine_score(dict(ck, recovered=0.995, median=0.05))
+    assert refine_score(ck) > refine_score(dict(ck, median=0.07))
     # The check's recovery quantiles: starts that never recover (inf) keep them inf, never nan.
-    from cpgjax.report import _quantile
+    from cpgjax.report import quantile
 
     t = np.array([0.06, 0.08, np.inf, np.inf, np.inf])
-    assert _quantile(t, 0.5) == np.inf and _quantile(t[:2], 0.5) == pytest.approx(0.07)
+    assert quantile(t, 0.5) == np.inf and quantile(t[:2], 0.5) == pytest.approx(0.07)

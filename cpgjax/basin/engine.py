@@ -132,7 +132,9 @@ def _default_chunk(backend: str, n_dev: int) -> int:
     return per * n_dev
 
 
-class _Setup(NamedTuple):
+class Setup(NamedTuple):
+    """What a sweep of a model runs (``setup``): the backend, its compiled runner and the checked options."""
+
     backend: str
     run: Callable
     plan: Plan
@@ -142,9 +144,13 @@ class _Setup(NamedTuple):
     n_dev: int
     params: object
 
+    def compiled(self) -> int:
+        """How many compiled variants the runner holds (one serves every chunk of a sweep)."""
+        return self.run._cache_size()
 
-def _setup(model, n, *, duration=None, dt=None, tol=0.01, method="euler", chunk=None, backend="auto", hold=0.5,
-           field=None, params=None, devices=None, options=None) -> _Setup:
+
+def setup(model, n, *, duration=None, dt=None, tol=0.01, method="euler", chunk=None, backend="auto", hold=0.5,
+           field=None, params=None, devices=None, options=None) -> Setup:
     """What a sweep of n starts compiles and runs: checked options, plan, runner, chunk size."""
     period = model.period
     duration = 5.0 * period if duration is None else float(duration)
@@ -197,7 +203,7 @@ def _setup(model, n, *, duration=None, dt=None, tol=0.01, method="euler", chunk=
     # small sweeps use a smaller chunk instead of padding up to the default.
     chunk = min(chunk, n + (-n) % n_dev)
     chunk += (-chunk) % n_dev
-    return _Setup(be, run, plan, chunk, dt, tol_abs, n_dev, prm)
+    return Setup(be, run, plan, chunk, dt, tol_abs, n_dev, prm)
 
 
 def warm_up(model, n: int, **kw) -> None:
@@ -208,7 +214,7 @@ def warm_up(model, n: int, **kw) -> None:
     if n > SMALL_SWEEP:
         raise ValueError(f"warm_up covers sweeps of at most {SMALL_SWEEP} starts, got {n}")
     kw.pop("progress", None)
-    st = _setup(model, n, **kw)
+    st = setup(model, n, **kw)
     ring = np.stack([np.cos(np.linspace(0, 2 * np.pi, 64, endpoint=False))] * model.dim, 1)
     poly = orbit.coarse_polyline(ring, st.tol_abs, max_points=32, pad_to=POLY_PAD)
     q0 = jnp.zeros((st.chunk, model.dim), jnp.float32)
@@ -241,7 +247,7 @@ def sweep(model, starts, *, duration: float | None = None, dt: float | None = No
     if not np.all(np.isfinite(starts)):
         raise InputError("starts contain NaN or inf; give finite initial states")
     n = len(starts)
-    st = _setup(model, n, duration=duration, dt=dt, tol=tol, method=method, chunk=chunk, backend=backend, hold=hold,
+    st = setup(model, n, duration=duration, dt=dt, tol=tol, method=method, chunk=chunk, backend=backend, hold=hold,
                 field=field, params=params, devices=devices, options=options)
     be, run, plan, chunk, dt, tol_abs, n_dev = st.backend, st.run, st.plan, st.chunk, st.dt, st.tol_abs, st.n_dev
     ref = ref_mod.reference_cycle(model, field=field, params=params)

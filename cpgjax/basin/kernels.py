@@ -135,7 +135,7 @@ def f16_split(w):
     return hi.astype(jnp.float16), ((ws - hi) * F16_LO).astype(jnp.float16), 1.0 / s
 
 
-def _f16_parts(h):
+def f16_parts(h):
     # hi by masking h to 11 significant bits (as _tf32_hi), not as f32(f16(h)): a compiler may
     # fold that round trip back to h (lo would come out 0).
     hi = _tf32_hi(h)
@@ -271,7 +271,7 @@ def _matmul(spec: _Spec, h, ws):
     """One hidden GEMM [block, w] x [w, w] at the kernel's precision (f16x3 and tf32x3split written out)."""
     if spec.f16:
         hi_w, lo_w, inv = ws
-        hi, lo = _f16_parts(h)
+        hi, lo = f16_parts(h)
         dot = functools.partial(jnp.dot, preferred_element_type=jnp.float32)
         return (dot(hi, hi_w) + (dot(hi, lo_w) + dot(lo, hi_w)) * jnp.float32(1.0 / F16_LO)) * inv
     if not spec.split:

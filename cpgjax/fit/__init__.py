@@ -20,8 +20,7 @@ The stages, one module each (``pipeline.fit_cycle`` calls them in this order):
 - ``ahead``: the background thread compiling the period's rollout and the check's sweep while
   the maps train.
 """
-from cpgjax.fit.acceptance import (CHECK_GAP, CheckRecord, _check_score, _passes, _refine_score, check_warning,
-                                   cycle_gap, recovery_check, shape_error)
+from cpgjax.fit.acceptance import CHECK_GAP, CheckRecord, check_warning, cycle_gap, recovery_check, shape_error
 from cpgjax.fit.ahead import CompileAhead
 from cpgjax.fit.build import Fitted, model_builder, rescaled
 from cpgjax.fit.config import FitConfig, default_config
@@ -31,11 +30,6 @@ from cpgjax.fit.refinement import (REFINE_ABORT, REFINE_ATTEMPTS, REFINE_GAP_ANC
                                    refine_lengths, refine_lr, refine_program)
 from cpgjax.fit.training import batch_velocity, train, train_program, tube_loss
 from cpgjax.fit.tube import Problem, Tables, build_problem, build_tables, displaced, normalisation, sample
-
-# The old module's private names, as tests reach them.
-_Ahead = CompileAhead
-_tables = build_tables
-_problem = build_problem
 
 __all__ = ["fit", "fit_cycle", "FitConfig", "default_config", "FitResult", "FitInfo", "CheckRecord", "RefineRecord",
            "check_warning", "normalisation", "cycle_gap", "CHECK_GAP"]

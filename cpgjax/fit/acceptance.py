@@ -42,18 +42,6 @@ def _record(check: CheckRecord | Mapping) -> CheckRecord:
     return check if isinstance(check, CheckRecord) else CheckRecord(**check)
 
 
-def _passes(check) -> bool:
-    return _record(check).passes()
-
-
-def _check_score(check):
-    return _record(check).score()
-
-
-def _refine_score(check):
-    return _record(check).refine_score()
-
-
 def cycle_gap(c: np.ndarray, learned: np.ndarray, size: float) -> float:
     """Hausdorff distance between two sampled closed curves [M, D] and [L, D], a fraction of ``size``
     (point to point: within half a sample spacing of the polyline measure, ms instead of ~0.4 s)."""
@@ -87,7 +75,7 @@ def shape_error(model: Model, learned: np.ndarray) -> float:
 def check_warning(info: dict, name: str) -> str | None:
     """One line for the user where the fit's own check (info["check"]) misses the targets, else None."""
     ck = info.get("check")
-    if not ck or _passes(ck):
+    if not ck or _record(ck).passes():
         return None
     return (f"warning: {name}: the fit's own check found {ck['recovered']:.1%} of {ck['starts']} displaced starts "
             f"recovering and the learned cycle up to {ck['gap']:.1%} of the size off the demo's; fit again with "

@@ -54,6 +54,10 @@ class CompileAhead:
         """Skip the pieces not started yet."""
         self._cancel.set()
 
+    def alive(self) -> bool:
+        """Whether the compile thread still runs."""
+        return self._thread.is_alive()
+
     def close(self):
         """Skip the pieces not started yet and wait for the one in progress."""
         self.cancel()

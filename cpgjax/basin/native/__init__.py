@@ -72,7 +72,7 @@ def _cpu_flags() -> str:
 
 
 @functools.lru_cache(maxsize=1)
-def _build() -> tuple[str | None, str]:
+def build() -> tuple[str | None, str]:
     """(path of the compiled library or None, why not)."""
     cxx = _compiler()
     if cxx is None:
@@ -108,7 +108,7 @@ _LOCK = threading.Lock()  # a fit warms its sweep up in a thread while another m
 
 @functools.lru_cache(maxsize=1)
 def _registered_once() -> tuple[bool, str]:
-    path, why = _build()
+    path, why = build()
     if path is None:
         return False, why
     try:
