@@ -185,7 +185,7 @@ def test_device_error_report_stops_the_stream():
         # Raised once the stream runs (start-up clears errors already latched, as it should).
         def on_tick(k, q):
             if k == 60:
-                dev._error(ms.ERR_CRC)
+                dev.raise_error(ms.ERR_CRC)
 
         res = streamer.run(m, maestro_cal(), open_port(dev), streamer.StreamConfig(rate=RATE, duration=5.0),
                            stepper=ellipse_stepper(), on_tick=on_tick)
