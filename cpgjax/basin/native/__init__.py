@@ -22,7 +22,6 @@ import hashlib
 import os
 import shutil
 import subprocess
-import tempfile
 import threading
 from pathlib import Path
 
@@ -30,8 +29,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cpgjax import oscillators
+from cpgjax import files, oscillators
 from cpgjax.basin import fused
+from cpgjax.errors import InputError
 from cpgjax.maps import mlp
 
 SOURCE = Path(__file__).with_name("rollout.cc")
@@ -71,6 +71,10 @@ def _cpu_flags() -> str:
     return ""
 
 
+class _CompileError(Exception):
+    """The compiler's last line of complaint."""
+
+
 @functools.lru_cache(maxsize=1)
 def build() -> tuple[str | None, str]:
     """(path of the compiled library or None, why not)."""
@@ -87,19 +91,14 @@ def build() -> tuple[str | None, str]:
         return str(out), ""
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(suffix=".so", dir=out.parent)
-        os.close(fd)
-    except OSError as e:
-        return None, f"cannot write the kernel cache {out.parent}: {e.strerror}"
-    try:
-        r = subprocess.run([cxx, *FLAGS, f"-I{inc}", "-o", tmp, str(SOURCE)], capture_output=True, text=True)
-        if r.returncode != 0:
-            msg = (r.stderr.strip().splitlines() or ["no message"])[-1]
-            return None, f"compiling the native kernel failed: {msg}"
-        os.replace(tmp, out)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        with files.atomic_path(str(out)) as tmp:  # a crash or a concurrent first use never leaves half a library
+            r = subprocess.run([cxx, *FLAGS, f"-I{inc}", "-o", tmp, str(SOURCE)], capture_output=True, text=True)
+            if r.returncode != 0:
+                raise _CompileError((r.stderr.strip().splitlines() or ["no message"])[-1])
+    except _CompileError as e:
+        return None, f"compiling the native kernel failed: {e}"
+    except (OSError, InputError) as e:
+        return None, f"cannot write the kernel cache {out.parent}: {getattr(e, 'strerror', None) or e}"
     return str(out), ""
 
 
