@@ -44,6 +44,7 @@ its entry point (reprojection 3.2 % of the path's size; 1.45 % with them).
 """
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -124,8 +125,99 @@ def path_size(path) -> float:
     return float(np.max(p.max(0) - p.min(0)))
 
 
-def _babbler(env: menv.Env, config: BabbleConfig, n_path: int):
-    """The jit-compiled batch babbler for one env/config/path length."""
+class _Trail(NamedTuple):
+    """One puppet's babbling between trials (the scan's carry)."""
+
+    state: menv.State  # the physics
+    cmd: jax.Array  # [k] the kept servo command
+    mk: jax.Array  # [2] the marker where the kept command put it
+    j: jax.Array  # goals met
+    n_app: jax.Array  # goals on the way to the path
+    entry: jax.Array  # path index where the approach joins the path
+    m0: jax.Array  # [2] where the approach started
+    done: jax.Array  # the last goal met
+    used: jax.Array  # babbling trials so far
+    sigma: jax.Array  # move size factor
+    last: jax.Array  # [k] the last kept move (zeros: none)
+    stall: jax.Array  # trials since a goal was met
+
+
+def _hold(env: menv.Env, state, target, frames: int):
+    """The physics after ``frames`` camera frames with the servo targets held."""
+    return jax.lax.scan(lambda s, _: (env.step(s, target), None), state, None, length=frames)[0]
+
+
+def _goal(path, j, m0, entry, n_app):
+    """Temporary goal j: the approach's steps from m0 straight to the path's entry point, then the path's
+    points from there on, one lap."""
+    n_path = path.shape[0]
+    on_path = path[(entry + j - n_app + 1) % n_path]
+    frac = (j + 1.0) / jnp.maximum(n_app, 1)
+    approach = m0 + frac * (path[entry] - m0)
+    return jnp.where(j < n_app, approach, on_path)
+
+
+def _move(config: BabbleConfig, k_move, k_pick, size, last, replan):
+    """A trial's servo move [k] of ``size``: random, or the last kept move rescaled, or a kick on a replan."""
+    k = last.shape[0]
+    # Each servo joins a move with probability 1/2 (at least one does),
+    # so a slack string can be reeled in alone, with no visible change.
+    pick = jax.random.bernoulli(k_pick, 0.5, (k,))
+    pick = pick.at[jax.random.randint(k_pick, (), 0, k)].set(True)
+    move = size * pick * (jax.random.uniform(k_move, (k,), jnp.float32, -1.0, 1.0) + config.reel_bias)
+    # A move that just worked is tried again (rescaled): consecutive
+    # goals along the path lie in much the same direction.
+    norm = jnp.linalg.norm(last)
+    move = jnp.where(norm > 0, last * (size / jnp.maximum(norm, 1e-9)), move)
+    return jnp.where(replan, config.kick * jax.random.uniform(k_move, (k,), jnp.float32, -1.0, 1.0), move)
+
+
+def _trial(env: menv.Env, config: BabbleConfig, path, c0, low, high, t: _Trail, x):
+    """One trial of one puppet (Table I, steps 3-5): hold a proposed command, keep it if the marker got
+    closer to the goal, move the goal on once it is met. Returns (the trail after it, its log row)."""
+    i, key = x
+    starting = i < config.start_trials
+    babbling = (~starting) & (~t.done)
+    # Stalled: look again at the kept command (no move) every `relook` trials.
+    relook = babbling & (t.stall > 0) & (t.stall % config.relook == 0)
+    # Stalled on the way to the path: restart the approach from a random move nearby.
+    replan = babbling & (t.j < t.n_app) & (t.stall >= config.replan)
+    relook = relook & ~replan
+    goal = _goal(path, t.j, t.m0, t.entry, t.n_app)
+    d_old = jnp.linalg.norm(t.mk - goal)
+    k_move, k_pick, k_noise = jax.random.split(key, 3)
+    size = jnp.clip(t.sigma * config.gain * d_old, config.move_min, config.move_max)
+    prop = jnp.clip(t.cmd + _move(config, k_move, k_pick, size, t.last, replan), low, high)
+    tried = jnp.where(starting, c0, jnp.where(t.done | relook, t.cmd, prop))
+    state = _hold(env, t.state, env.commands(tried), config.settle_frames)
+    seen = env.observe(state) + config.pixel_noise * jax.random.normal(k_noise, (2,))
+
+    # The last start trial fixes the first goal from the settled marker.
+    init = i == config.start_trials - 1
+    restart = init | replan
+    dists = jnp.linalg.norm(path - seen, axis=1)
+    entry_new = jnp.argmin(dists)
+    n_app_new = jnp.ceil(dists[entry_new] / config.goal_step).astype(jnp.int32)
+    moving = babbling & (~relook)
+    keep = moving & ((jnp.linalg.norm(seen - goal) < d_old) | (jnp.linalg.norm(seen - t.mk) < config.neutral) | replan)
+    mk = jnp.where(init | keep | relook, seen, t.mk)
+    m0 = jnp.where(restart, seen, t.m0)
+    entry = jnp.where(restart, entry_new, t.entry)
+    n_app = jnp.where(restart, n_app_new, t.n_app)
+    j = jnp.where(replan, 0, t.j)
+    met = babbling & (jnp.linalg.norm(mk - _goal(path, j, m0, entry, n_app)) < config.close_enough)
+    j = j + met.astype(jnp.int32)
+    resized = jnp.clip(t.sigma * jnp.where(keep, config.grow, config.shrink), 0.1, 3.0)
+    after = _Trail(state, jnp.where(init, c0, jnp.where(keep, prop, t.cmd)), mk, j, n_app, entry, m0,
+                   done=t.done | (j >= n_app + path.shape[0]), used=t.used + babbling.astype(jnp.int32),
+                   sigma=jnp.where(relook, 1.0, jnp.where(moving, resized, t.sigma)),
+                   last=jnp.where(keep & ~replan, prop - t.cmd, jnp.zeros_like(t.last)),
+                   stall=jnp.where(met | replan | ~babbling, 0, t.stall + 1))
+    return after, (tried, seen, goal, j - met.astype(jnp.int32), keep | relook, babbling)
+
+
+def _babbler(env: menv.Env, config: BabbleConfig):
+    """The jit-compiled batch babbler for one env/config: (keys [B], path [P, 2]) -> the log and the trails' ends."""
     m = env.mj_model
     k = len(env.config.active)
     low = jnp.asarray(env.config.low, jnp.float32)
@@ -137,83 +229,15 @@ def _babbler(env: menv.Env, config: BabbleConfig, n_path: int):
     data0 = env.put_data(d0)
     n_total = config.start_trials + config.trials
 
-    def hold(state, target):
-        def frame(s, _):
-            return env.step(s, target), None
-
-        return jax.lax.scan(frame, state, None, length=config.settle_frames)[0]
-
     def one(key, path):
         k_start, k_loop = jax.random.split(key)
         c0 = jax.random.uniform(k_start, (k,), jnp.float32, low, high)
-        last_goal = n_path  # goal indices 0..n_app-1 approach, then n_path path goals
-
-        def goal_of(j, m0, entry, n_app):
-            on_path = path[(entry + j - n_app + 1) % n_path]
-            frac = (j + 1.0) / jnp.maximum(n_app, 1)
-            approach = m0 + frac * (path[entry] - m0)
-            return jnp.where(j < n_app, approach, on_path)
-
-        def trial(carry, x):
-            i, key = x
-            state, cmd, mk, j, n_app, entry, m0, done, used, sigma, last, stall = carry
-            starting = i < config.start_trials
-            # Stalled: look again at the kept command (no move) every `relook` trials.
-            relook = (~starting) & (~done) & (stall > 0) & (stall % config.relook == 0)
-            # Stalled on the way to the path: restart the approach from a random move nearby.
-            replan = (~starting) & (~done) & (j < n_app) & (stall >= config.replan)
-            relook = relook & ~replan
-            goal = goal_of(j, m0, entry, n_app)
-            d_old = jnp.linalg.norm(mk - goal)
-            k_move, k_pick, k_noise = jax.random.split(key, 3)
-            size = jnp.clip(sigma * config.gain * d_old, config.move_min, config.move_max)
-            # Each servo joins a move with probability 1/2 (at least one does),
-            # so a slack string can be reeled in alone, with no visible change.
-            pick = jax.random.bernoulli(k_pick, 0.5, (k,))
-            pick = pick.at[jax.random.randint(k_pick, (), 0, k)].set(True)
-            move = size * pick * (jax.random.uniform(k_move, (k,), jnp.float32, -1.0, 1.0) + config.reel_bias)
-            # A move that just worked is tried again (rescaled): consecutive
-            # goals along the path lie in much the same direction.
-            norm = jnp.linalg.norm(last)
-            move = jnp.where(norm > 0, last * (size / jnp.maximum(norm, 1e-9)), move)
-            move = jnp.where(replan, config.kick * jax.random.uniform(k_move, (k,), jnp.float32, -1.0, 1.0), move)
-            prop = jnp.clip(cmd + move, low, high)
-            tried = jnp.where(starting, c0, jnp.where(done | relook, cmd, prop))
-            state = hold(state, env.commands(tried))
-            seen = env.observe(state) + config.pixel_noise * jax.random.normal(k_noise, (2,))
-
-            # The last start trial fixes the first goal from the settled marker.
-            init = i == config.start_trials - 1
-            dists = jnp.linalg.norm(path - seen, axis=1)
-            entry_new = jnp.argmin(dists)
-            n_app_new = jnp.ceil(dists[entry_new] / config.goal_step).astype(jnp.int32)
-
-            babbling = (~starting) & (~done)
-            moving = babbling & (~relook)
-            d_new = jnp.linalg.norm(seen - goal)
-            keep = moving & ((d_new < d_old) | (jnp.linalg.norm(seen - mk) < config.neutral) | replan)
-            cmd_before = cmd
-            cmd = jnp.where(init, c0, jnp.where(keep, prop, cmd))
-            mk = jnp.where(init | keep | relook, seen, mk)
-            m0 = jnp.where(init | replan, seen, m0)
-            entry = jnp.where(init | replan, entry_new, entry)
-            n_app = jnp.where(init | replan, n_app_new, n_app)
-            j = jnp.where(replan, 0, j)
-            met = babbling & (jnp.linalg.norm(mk - goal_of(j, m0, entry, n_app)) < config.close_enough)
-            j = j + met.astype(jnp.int32)
-            last = jnp.where(keep & ~replan, prop - cmd_before, jnp.zeros_like(last))
-            sigma = jnp.where(relook, 1.0, jnp.where(moving, jnp.clip(sigma * jnp.where(keep, config.grow, config.shrink), 0.1, 3.0), sigma))
-            stall = jnp.where(met | replan | ~babbling, 0, stall + 1)
-            used = used + babbling.astype(jnp.int32)
-            done = done | (j >= n_app + last_goal)
-            log = (tried, seen, goal, j - met.astype(jnp.int32), keep | relook, babbling)
-            return (state, cmd, mk, j, n_app, entry, m0, done, used, sigma, last, stall), log
-
-        carry0 = (menv.State(data0, jnp.zeros((m.nu,), jnp.float32)), c0, jnp.zeros(2), jnp.int32(0), jnp.int32(0), jnp.int32(0), jnp.zeros(2), jnp.bool_(False), jnp.int32(0), jnp.float32(1.0), jnp.zeros((k,), jnp.float32), jnp.int32(0))
+        t0 = _Trail(menv.State(data0, jnp.zeros((m.nu,), jnp.float32)), c0, jnp.zeros(2), jnp.int32(0), jnp.int32(0),
+                    jnp.int32(0), jnp.zeros(2), jnp.bool_(False), jnp.int32(0), jnp.float32(1.0), jnp.zeros((k,), jnp.float32),
+                    jnp.int32(0))
         xs = (jnp.arange(n_total), jax.random.split(k_loop, n_total))
-        carry, log = jax.lax.scan(trial, carry0, xs)
-        _, _, _, _, n_app, entry, m0, done, used, _, _, _ = carry
-        return log, done, used, m0, n_app, entry
+        t, log = jax.lax.scan(functools.partial(_trial, env, config, path, c0, low, high), t0, xs)
+        return log, t.done, t.used, t.m0, t.n_app, t.entry
 
     return jax.jit(jax.vmap(one, in_axes=(0, None)))
 
@@ -235,7 +259,7 @@ def babble(key, env: menv.Env, visual_path, config: BabbleConfig | None = None) 
         raise InputError(f"visual path leaves the {w}x{h} image: give pixel coordinates inside it")
     cache_key = (id(env), config, len(path))
     if cache_key not in _COMPILED:
-        _COMPILED[cache_key] = _babbler(env, config, len(path))
+        _COMPILED[cache_key] = _babbler(env, config)
     keys = jax.random.split(key, config.batch)
     with jax.enable_x64(False):
         log, done, used, m0, n_app, entry = _COMPILED[cache_key](keys, jnp.asarray(path, jnp.float32))
