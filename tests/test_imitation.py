@@ -4,17 +4,23 @@ import os
 import cv2
 import numpy as np
 import pytest
+from matplotlib.path import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import mujoco  # noqa: E402
+from mujoco import mjx  # noqa: E402
+
 from cpgjax import cli  # noqa: E402
 from cpgjax import cycle as cyc  # noqa: E402
+from cpgjax import demonstration  # noqa: E402
 from cpgjax.errors import InputError  # noqa: E402
 from cpgjax.imitation import babbling as bab  # noqa: E402
 from cpgjax.imitation import mentor as mt  # noqa: E402
 from cpgjax.imitation import pipeline as pl  # noqa: E402
 from cpgjax.marionette import env as menv  # noqa: E402
 from cpgjax.marionette import puppet  # noqa: E402
+from cpgjax.vision import marker  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -54,8 +60,6 @@ def _disc_frames(centres, size=(640, 480), rgb=(217, 13, 13)):
 def test_region_and_placed_heart_keep_the_margin(region):
     cfg = mt.default_config()
     path = mt.place_path(mt.shape_loop("heart"), region, cfg)
-    from matplotlib.path import Path
-
     assert Path(region).contains_points(path).all()
     assert cyc.polyline_distance(path, region).min() >= cfg.margin - 1e-6
     size = path.max(0) - path.min(0)
@@ -134,8 +138,6 @@ def test_fill_gaps_and_settle_time():
 
 
 def test_compare_identical_and_shifted_loops():
-    from cpgjax import demonstration
-
     th = 2 * np.pi * np.arange(400) / 80  # 5 loops of 80 frames
     uv = np.stack([300 + 30 * np.cos(th), 200 + 20 * np.sin(th) + 5 * np.cos(2 * th)], 1)
     cf = demonstration.extract_cycle(uv, 20.0)
@@ -266,10 +268,6 @@ def test_both_envs_split_the_servos_and_markers(both_envs):
 
 
 def test_two_markers_projected_and_detected(both_envs):
-    import mujoco
-
-    from cpgjax.vision import marker
-
     _, env, _ = both_envs
     m = env.mj_model
     protos = pl.prototypes_of(env, _both().colour_samples)
@@ -294,15 +292,11 @@ def test_two_markers_projected_and_detected(both_envs):
     errs = np.array(errs)
     assert len(errs) >= 6 and errs.max() < 2.0  # each prototype finds its own palm, not the other one
     # The MJX env observes both markers in the same order (u, v, u, v).
-    from mujoco import mjx
-
     state = menv.State(mjx.put_data(m, d), np.zeros(m.nu, np.float32))
     assert np.allclose(np.asarray(env.observe(state)), puppet.project_markers(m, d, env.config.markers), atol=1e-2)
 
 
 def test_left_only_puppet_hides_the_right_sticker(both_envs):
-    from cpgjax.vision import marker
-
     _, env2, _ = both_envs
     blue = pl.prototypes_of(env2, _both().colour_samples)[1]
     command = np.array([0.06, 0.15, 0.06, 0.15])

@@ -40,7 +40,7 @@ def _int(name, lo=1):
 
 
 def pipeline_config(args):
-    from cpgjax.imitation import pipeline
+    from cpgjax.imitation import pipeline  # MuJoCo and MJX load with it: only the imitation commands pay for them
 
     cfg = pipeline.default_config(puppet=args.puppet, marker_rgb=parse_rgb(args.marker_rgb),
                                   marker_rgb_right=parse_rgb(args.marker_rgb_right, "--marker-rgb-right"), limbs=args.limbs,
@@ -54,7 +54,7 @@ def pipeline_config(args):
 
 
 def mentor_config(args):
-    from cpgjax.imitation import mentor
+    from cpgjax.imitation import mentor  # MuJoCo loads with it: only the imitation commands pay for it
 
     over = {"shape": args.path}
     if args.period is not None:
@@ -74,7 +74,7 @@ def mentor_config(args):
 
 
 def cmd_mentor(args) -> int:
-    from cpgjax.imitation import pipeline
+    from cpgjax.imitation import pipeline  # MuJoCo and MJX load with it: only the imitation commands pay for them
 
     out = args.out
     files.check_output(out, "video", inputs=(args.path, args.puppet), suffixes=(".mp4",))
@@ -87,7 +87,7 @@ def cmd_mentor(args) -> int:
 
 
 def cmd_imitate(args) -> int:
-    from cpgjax.imitation import pipeline
+    from cpgjax.imitation import pipeline  # MuJoCo and MJX load with it: only the imitation commands pay for them
 
     files.check_out_dir(args.out, (args.video, args.puppet), pipeline.OUTPUT_FILES, keep="mentor.mp4")
     s = pipeline.imitate(args.video, pipeline_config(args), args.out)

@@ -7,14 +7,17 @@ from typing import NamedTuple
 
 import numpy as np
 
+from cpgjax import basin
 from cpgjax import cycle as cyc
-from cpgjax.imitation import mentor as mt
+from cpgjax.imitation.video import VideoWriter
+from cpgjax.marionette import env as menv
+from cpgjax.marionette import puppet
 
 _SERVO_LABELS = {"lelbow": "left elbow", "lhand": "left hand", "relbow": "right elbow", "rhand": "right hand"}
 
 
 def _read_frames(video: str, indices) -> list:
-    import cv2
+    import cv2  # OpenCV only when a video is read
 
     want = set(int(i) for i in indices)
     cap = cv2.VideoCapture(video)
@@ -116,10 +119,9 @@ def fig8(path_png: str, f: Fig8Inputs):
     one period, side by side; below, per limb the palm's loops in the image,
     the motor action played, and per limb the motor action embedded in the
     CPG (its two servos' plane of the CPG's space)."""
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # matplotlib only when a figure is drawn
 
-    from cpgjax import basin, plots
-    from cpgjax.marionette import puppet
+    from cpgjax import plots  # imports matplotlib.pyplot at its top
 
     n, model = len(f.names), f.model
     many = n > 1
@@ -152,11 +154,9 @@ def babbling_figure(path_png, runs):
     """Per arm (a row each): the babbling trails over the puppet's picture,
     and the chosen inverse models' reprojection errors along the path.
     ``runs``: (name, env, log, chosen, errors) per arm."""
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # matplotlib only when a figure is drawn
 
-    from cpgjax import plots
-    from cpgjax.marionette import env as menv
-    from cpgjax.marionette import puppet
+    from cpgjax import plots  # imports matplotlib.pyplot at its top
 
     many = len(runs) > 1
     fig, axes = plt.subplots(len(runs), 2, figsize=(13, 5 * len(runs)), squeeze=False)
@@ -194,7 +194,7 @@ def babbling_figure(path_png, runs):
 
 def side_by_side(out_path: str, left: str, right: str, labels=("mentor", "imitator")):
     """Both videos frame by frame next to each other (as long as the shorter)."""
-    import cv2
+    import cv2  # OpenCV only when a video is written
 
     a, b = cv2.VideoCapture(left), cv2.VideoCapture(right)
     fps = a.get(cv2.CAP_PROP_FPS) or 20.0
@@ -210,7 +210,7 @@ def side_by_side(out_path: str, left: str, right: str, labels=("mentor", "imitat
             for k, lab in enumerate(labels):
                 cv2.putText(frame, lab, (10 + k * fa.shape[1], 28), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (255, 255, 255), 2)
             if writer is None:
-                writer = mt.VideoWriter(out_path, fps, (frame.shape[1], frame.shape[0]))
+                writer = VideoWriter(out_path, fps, (frame.shape[1], frame.shape[0]))
             writer.write(frame)
     except BaseException:
         if writer is not None:

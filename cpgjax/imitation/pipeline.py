@@ -40,10 +40,13 @@ import shutil
 import time
 from typing import NamedTuple
 
+import jax
+import mujoco
 import numpy as np
 
 from cpgjax import cycle as cyc
-from cpgjax import files
+from cpgjax import demonstration, files, fit
+from cpgjax import model as model_io
 from cpgjax.errors import InputError
 from cpgjax.imitation import babbling as bab
 from cpgjax.imitation import figures, inverse, playback, progress, summary, tracking
@@ -54,6 +57,9 @@ from cpgjax.imitation.inverse import ArmRun, inverse_file, learn_arm, load_inver
 from cpgjax.imitation.playback import band_starts, cpg_targets, play  # noqa: F401
 from cpgjax.imitation.summary import compare, format_summary, limb_cycle, limb_fit, settle_time  # noqa: F401
 from cpgjax.imitation.tracking import check_video, fill_gaps, prototypes_of, track  # noqa: F401
+from cpgjax.marionette import env as menv
+from cpgjax.marionette import puppet
+from cpgjax.vision import marker
 
 
 class PipelineConfig(NamedTuple):
@@ -94,8 +100,6 @@ OUTPUT_FILES = ("mentor.mp4", "imitator.mp4", "side_by_side.mp4", "fig8.png", "b
 
 
 def limbs_of(config: PipelineConfig) -> tuple:
-    from cpgjax.marionette import puppet
-
     if config.limbs not in puppet.LIMBS:
         raise InputError(f"--limbs {config.limbs!r} is not available: give one of {', '.join(puppet.LIMBS)}")
     return puppet.LIMBS[config.limbs]
@@ -104,8 +108,6 @@ def limbs_of(config: PipelineConfig) -> tuple:
 def check_colours(config: PipelineConfig):
     """Two markers need colours the detector tells apart: chromaticities
     further apart than twice its candidate radius."""
-    from cpgjax.vision import marker
-
     chroma = [np.asarray(c, float) / max(float(np.sum(c)), 1e-9) for c in (config.marker_rgb, config.marker_rgb_right)]
     gap, need = float(np.linalg.norm(chroma[0] - chroma[1])), 2 * marker.Detector(np.zeros(3)).max_distance
     if gap < need:
@@ -116,8 +118,6 @@ def check_colours(config: PipelineConfig):
 def make_env(config: PipelineConfig, limbs=None):
     """The env over ``limbs`` (default: the config's): their servos active,
     each arm over the default servo range, their palm markers observed."""
-    from cpgjax.marionette import env as menv
-
     limbs = limbs_of(config) if limbs is None else tuple(limbs)
     d = menv.default_config()
     return menv.make(menv.EnvConfig(marker_rgb=tuple(config.marker_rgb), marker_rgb_right=tuple(config.marker_rgb_right),
@@ -172,8 +172,6 @@ class Filmed(NamedTuple):
 def make_rig(video_path: str, config: PipelineConfig, out_dir: str) -> Rig:
     """The imitator's envs and camera; fails before any work on an output
     folder that is a file or a video the camera could not have filmed."""
-    from cpgjax.marionette import puppet
-
     if os.path.exists(out_dir) and not os.path.isdir(out_dir):
         raise InputError(f"--out {out_dir!r} is a file: give a folder for the outputs")
     limbs, env, arm_envs = make_envs(config)
@@ -185,8 +183,6 @@ def make_rig(video_path: str, config: PipelineConfig, out_dir: str) -> Rig:
 
 def watch_mentor(video_path: str, rig: Rig, config: PipelineConfig) -> MentorLoop:
     """Stage 1: the mentor's palm(s) tracked in the video and averaged into one loop."""
-    from cpgjax import demonstration
-
     with progress.step("marker colour prototypes" if len(rig.limbs) > 1 else "marker colour prototype", config.progress):
         protos = prototypes_of(rig.env, config.colour_samples, config.seed)
     name = os.path.basename(video_path)
@@ -198,8 +194,6 @@ def watch_mentor(video_path: str, rig: Rig, config: PipelineConfig) -> MentorLoo
 def learn_arms(key, rig: Rig, visual: np.ndarray, config: PipelineConfig) -> list:
     """Stage 2: per arm, babbling along its palm's part of the ``visual``
     loop [M, 2n] and the inverse model chosen from it (``ArmRun`` each)."""
-    import jax
-
     many = len(rig.limbs) > 1
     return [learn_arm(key if k == 0 else jax.random.fold_in(key, k), env, visual[:, 2 * k: 2 * k + 2], config.babble,
                       config.inverse_candidates, config.inverse_width, config.inverse_steps, name if many else None, config.progress)
@@ -209,8 +203,6 @@ def learn_arms(key, rig: Rig, visual: np.ndarray, config: PipelineConfig) -> lis
 def fit_cpg(mentor_cycle: cyc.Cycle, arms: list, rig: Rig, config: PipelineConfig):
     """Stage 3: the CPG fitted on a few loops of the motor path the inverse
     models map the mentor's loop to (``fit.fit``'s result)."""
-    from cpgjax import fit
-
     with progress.step("fitting the CPG on the motor path", config.progress):
         motor = motor_loop(mentor_cycle, [a.inverse for a in arms], [e.config.low for e in rig.arm_envs],
                            [e.config.high for e in rig.arm_envs], int(round(mentor_cycle.period * rig.rate)), config.motor_harmonics)
@@ -253,8 +245,6 @@ def settle_band_starts(rig: Rig, model, starts: np.ndarray, steady_loop: np.ndar
 
 def save_models(out_dir: str, model, names, arms: list):
     """``cpg.npz`` and one inverse model file per limb."""
-    from cpgjax import model as model_io
-
     model_io.save(os.path.join(out_dir, "cpg.npz"), model)
     for k, (name, arm) in enumerate(zip(names, arms)):
         save_inverse(os.path.join(out_dir, inverse_file(k, name)), arm.inverse)
@@ -285,8 +275,6 @@ def imitate(video_path: str, config: PipelineConfig | None = None, out_dir: str 
     """Learn the mentor's palm loop(s) in ``video_path`` and reproduce them
     with a CPG on the imitator; writes everything to ``out_dir`` and returns
     the summary (also ``report.json``)."""
-    import jax
-
     config = default_config() if config is None else config
     t_start = time.perf_counter()
     rig = make_rig(video_path, config, out_dir)
@@ -317,8 +305,6 @@ def imitate(video_path: str, config: PipelineConfig | None = None, out_dir: str 
 
 
 def mujoco_body(model, name: str) -> int:
-    import mujoco
-
     return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
 
 

@@ -3,18 +3,23 @@ at the camera rate as servo commands, from starts in the CPG's band, filmed
 or projected exactly."""
 from __future__ import annotations
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
+from cpgjax import cpg
+from cpgjax.basin import in_band, tube_starts
+from cpgjax.basin.reference import as_f32
 from cpgjax.errors import InputError
-from cpgjax.imitation import mentor as mt
 from cpgjax.imitation import progress
+from cpgjax.imitation.video import film as film_run
+from cpgjax.marionette import env as menv
+from cpgjax.marionette import puppet
 
 
 def band_starts(model, n: int, key, key_more) -> np.ndarray:
     """``n`` random starts [n, D] in the CPG's band: Halton points on its
     tube, topped up from a slightly narrower tube where too few fall inside."""
-    from cpgjax.basin import in_band, tube_starts
-
     starts = tube_starts(model, n, key, radius=1.0)
     starts = starts[in_band(model, starts)]
     if len(starts) < n:  # Halton points on the margin may round outside it
@@ -26,12 +31,6 @@ def band_starts(model, n: int, key, key_more) -> np.ndarray:
 def cpg_targets(model, q0, n_frames: int, rate: float, substeps: int) -> np.ndarray:
     """The CPG's output [n_frames, D] at the camera rate from q0 (row 0 = q0),
     ``substeps`` RK4 steps per frame."""
-    import jax
-    import jax.numpy as jnp
-
-    from cpgjax import cpg
-    from cpgjax.basin.reference import as_f32
-
     params = as_f32(model.params)
     run = jax.jit(lambda q: cpg.rollout(params, q, (n_frames - 1) * substeps, jnp.float32(1.0 / (rate * substeps)), "rk4"))
     q = np.asarray(run(jnp.asarray(q0, jnp.float32)), np.float64)[::substeps]
@@ -44,8 +43,6 @@ def play(env, model, q0, n_frames: int, substeps: int, on_frame=None):
     """Reset the puppet to the servo command q0, play the CPG from q0
     (``on_frame(data)`` after each frame, for filming).
     Returns (servo targets [T, k], exact palm pixels [T, 2n])."""
-    from cpgjax.marionette import env as menv
-
     rate = 1.0 / env.config.control_dt
     q = cpg_targets(model, q0, n_frames, rate, substeps)
     q = np.clip(q, env.config.low, env.config.high)
@@ -54,9 +51,7 @@ def play(env, model, q0, n_frames: int, substeps: int, on_frame=None):
     d = menv.mj_reset_to(env, full[0])
     if on_frame is not None:
         on_frame(d)
-        uv = np.vstack([mt.puppet.project_markers(env.mj_model, d, env.config.markers)[None], menv.mj_replay(env, d, full[1:], on_frame=on_frame)])
-    else:
-        uv = np.vstack([mt.puppet.project_markers(env.mj_model, d, env.config.markers)[None], menv.mj_replay(env, d, full[1:])])
+    uv = np.vstack([puppet.project_markers(env.mj_model, d, env.config.markers)[None], menv.mj_replay(env, d, full[1:], on_frame=on_frame)])
     return q, uv
 
 
@@ -64,6 +59,6 @@ def film(env, model, q0, n_frames: int, substeps: int, video: str, show_progress
     """``play`` filmed by the puppet's camera into ``video``; returns what ``play`` does."""
     bar = progress.bar("imitator: playing the CPG and filming", n_frames, show_progress)
     try:
-        return mt.film(env, lambda on_frame: play(env, model, q0, n_frames, substeps, on_frame), video, progress=bar)
+        return film_run(env, lambda on_frame: play(env, model, q0, n_frames, substeps, on_frame), video, progress=bar)
     finally:
         bar.close()

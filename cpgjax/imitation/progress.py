@@ -4,10 +4,10 @@ from __future__ import annotations
 import sys
 from contextlib import contextmanager
 
+from tqdm import tqdm
+
 
 def bar(desc: str, total: int | None, enabled: bool = True):
-    from tqdm import tqdm
-
     return tqdm(total=total, desc=desc, disable=not enabled, file=sys.stderr, leave=True, dynamic_ncols=True)
 
 

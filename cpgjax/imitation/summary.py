@@ -10,7 +10,7 @@ from typing import NamedTuple
 import numpy as np
 
 from cpgjax import cycle as cyc
-from cpgjax import files
+from cpgjax import demonstration, files
 from cpgjax.imitation import babbling as bab
 from cpgjax.imitation.inverse import ArmRun, inverse_file
 
@@ -32,8 +32,6 @@ def compare(mentor_cycle: cyc.Cycle, uv: np.ndarray, rate: float, steady_from: i
     fractions of the mentor loop's size (bounding-box diagonal), and the
     period from ``extract_cycle`` on the imitator's path (or from
     ``fitted``, that path's ``CycleFit`` if already extracted)."""
-    from cpgjax import demonstration
-
     ref = cyc.sample(mentor_cycle, 1024)
     size = cyc.size(mentor_cycle)
     steady = uv[steady_from:]
@@ -58,8 +56,6 @@ def compare_imitator(mentor_cycle: cyc.Cycle, uv_tracked: np.ndarray, uv_exact: 
                      names) -> Comparison:
     """``compare`` of the tracked and the exact imitator paths [T, 2n], all
     palms together and, for several limbs, each palm alone."""
-    from cpgjax import demonstration
-
     fit_i = demonstration.extract_cycle(demonstration.validate(uv_tracked, "imitator video"), rate, "imitator video")
     fit_gt = demonstration.extract_cycle(demonstration.validate(uv_exact, "imitator (exact)"), rate, "imitator (exact)")
     tracked = compare(mentor_cycle, uv_tracked, rate, steady_from, "imitator video", fit_i)

@@ -9,6 +9,7 @@ import numpy as np
 
 from cpgjax.errors import InputError
 from cpgjax.imitation import progress
+from cpgjax.vision import marker
 
 # The option that sets each limb's marker colour (named in the errors of a marker that is not found).
 _RGB_OPTION = {"left": "--marker-rgb", "right": "--marker-rgb-right"}
@@ -21,7 +22,7 @@ def _size_error(video: str, wh, expect_size) -> InputError:
 
 def check_video(video: str, expect_size) -> int:
     """Fail fast on a video the pipeline cannot use; returns its frame count."""
-    import cv2
+    import cv2  # OpenCV only when a video is read
 
     if not os.path.isfile(video):
         raise InputError(f"no video file at {video}: pass the path of a recorded video")
@@ -41,9 +42,8 @@ def prototypes_of(env, samples: int, seed: int = 0) -> list:
     """One colour prototype per marker the env observes, each from ``samples``
     renders of the imitator's own marker under random lighting (the servos
     at mid-range)."""
-    from cpgjax.marionette import env as menv
-    from cpgjax.marionette import puppet
-    from cpgjax.vision import marker
+    from cpgjax.marionette import env as menv  # MuJoCo only to render the marker: tracking a video needs none
+    from cpgjax.marionette import puppet  # MuJoCo only to render the marker: tracking a video needs none
 
     lo, hi = np.asarray(env.config.low), np.asarray(env.config.high)
     d = menv.mj_reset_to(env, np.asarray(env.commands(0.5 * (lo + hi)), np.float64))
@@ -54,9 +54,7 @@ def prototypes_of(env, samples: int, seed: int = 0) -> list:
 def track(video: str, prototypes, expect_size, desc: str = "tracking", show_progress: bool = True) -> np.ndarray:
     """Track [T, 2n] of n markers in a video, one colour prototype each
     ((u, v) per marker, side by side), NaN pairs where one was not found."""
-    import cv2
-
-    from cpgjax.vision import marker
+    import cv2  # OpenCV only when a video is read
 
     if not os.path.isfile(video):
         raise InputError(f"no video file at {video}: pass the path of a recorded video")

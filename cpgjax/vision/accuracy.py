@@ -10,7 +10,12 @@ was (wrongly) reported.
 """
 from __future__ import annotations
 
+import mujoco
 import numpy as np
+
+from cpgjax.marionette import env as menv
+from cpgjax.marionette import puppet
+from cpgjax.vision.marker import detect, prototype_from_samples
 
 ARM_JOINTS = ("l_shoulder_flex", "l_shoulder_abd", "l_elbow")
 ARM_RANGE_DEG = ((-90.0, -100.0, -30.0), (90.0, 125.0, 160.0))
@@ -18,12 +23,6 @@ ARM_RANGE_DEG = ((-90.0, -100.0, -30.0), (90.0, 125.0, 160.0))
 
 def rendered_detection(env, n: int, seed: int = 0, tol_px: float = 2.0) -> dict:
     """Render ``n`` random arm poses of ``env``'s puppet and detect the marker in each."""
-    import mujoco
-
-    from cpgjax.marionette import env as menv
-    from cpgjax.marionette import puppet
-    from cpgjax.vision.marker import detect, prototype_from_samples
-
     m = env.mj_model
     d = menv.mj_reset_to(env, np.asarray(env.commands(0.5 * (np.asarray(env.config.low) + np.asarray(env.config.high)))))
     proto = prototype_from_samples(puppet.marker_colour_samples(m, d, n=50, seed=seed))

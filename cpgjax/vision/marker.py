@@ -89,7 +89,7 @@ def detect(frame, prototype) -> tuple[float, float] | None:
 def track_video(path, prototype, max_frames: int | None = None) -> np.ndarray:
     """Marker track of a video file: [T, 2] (u, v) with NaN rows where the
     marker was not found."""
-    import cv2
+    import cv2  # OpenCV only when a video is read: detection on frames needs none
 
     if not os.path.isfile(path):
         raise InputError(f"no video file at {path}: pass the path of a recorded video")
