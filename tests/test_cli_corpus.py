@@ -20,23 +20,11 @@ from cpgjax import model as model_io
 from cpgjax import oscillators
 from cpgjax.basin import testing
 from cpgjax.cli import main
+from tests.oscillator_sources import user_oscillator
 
 # A user's oscillator that leaves a mark when its code runs: opening a model must not run it.
-EVIL = '''
-import os, numpy as np, jax.numpy as jnp
-from typing import NamedTuple
-from cpgjax.oscillators.base import Oscillator
-open(os.environ["CPGJAX_TEST_MARK"], "a").write("ran\\n")
-class P(NamedTuple):
-    omega: float
-def init(omega=1.0): return P(float(omega))
-def vf(p, s):
-    r2 = s[0]**2 + s[1]**2
-    return jnp.stack([-p.omega*s[1] + s[0]*(1-r2), p.omega*s[0] + s[1]*(1-r2)])
-def cycle(p, ph): ph = np.asarray(ph, float); return np.stack([np.cos(ph), np.sin(ph)], -1)
-def period(p): return 2*np.pi/p.omega
-OSCILLATOR = Oscillator("hopf", init, vf, cycle, period)   # reuses a built-in's name on purpose
-'''
+# Reuses a built-in's name on purpose; loading it leaves a mark, so a test sees whether it ran.
+EVIL = user_oscillator("hopf", before='import os\nopen(os.environ["CPGJAX_TEST_MARK"], "a").write("ran\\n")')
 
 
 def run(capsys, *argv):

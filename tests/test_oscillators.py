@@ -6,6 +6,7 @@ import pytest
 
 from cpgjax import oscillators
 from cpgjax.oscillators import hopf, vanderpol
+from tests.oscillator_sources import user_oscillator
 
 
 def _rk4(f, s, dt, n):
@@ -83,20 +84,7 @@ def test_vanderpol_cycle_attracts():
 
 
 def test_user_oscillator_file(tmp_path):
-    src = '''
-import jax.numpy as jnp, numpy as np
-from typing import NamedTuple
-from cpgjax.oscillators.base import Oscillator
-class P(NamedTuple):
-    omega: float
-def init(omega=1.0): return P(float(omega))
-def vf(p, s):
-    r2 = s[0]**2 + s[1]**2
-    return jnp.stack([-p.omega*s[1] + s[0]*(1-r2), p.omega*s[0] + s[1]*(1-r2)])
-def cycle(p, ph): ph = np.asarray(ph, float); return np.stack([np.cos(ph), np.sin(ph)], -1)
-def period(p): return 2*np.pi/p.omega
-OSCILLATOR = Oscillator("mine", init, vf, cycle, period)
-'''
+    src = user_oscillator("mine")
     f = tmp_path / "mine.py"
     f.write_text(src)
     osc = oscillators.get(str(f))
