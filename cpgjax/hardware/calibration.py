@@ -26,6 +26,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from cpgjax import cycle as cyc
 from cpgjax import files
 from cpgjax.errors import InputError
 
@@ -142,6 +143,23 @@ def _int(path, where, key, v):
 
 def parse(doc: dict, path: str = "calibration") -> Calibration:
     """Validate a parsed TOML document into a ``Calibration``."""
+    kind, model, protocol, device_number, crc, reply_timeout, watchdog = _controller(doc, path)
+    raw = doc.get("servo")
+    if not isinstance(raw, list) or not raw:
+        raise InputError(f"{path}: no [[servo]] tables; add one per servo")
+    servos = [_servo(s, f"servo {i + 1}", kind, path) for i, s in enumerate(raw)]
+    chans = [s.channel for s in servos]
+    dup = sorted({c for c in chans if chans.count(c) > 1})
+    if dup:
+        raise InputError(f"{path}: {'channel' if kind == 'maestro' else 'id'} {dup[0]} is used by more than one servo")
+    if kind == "maestro":
+        # Set Multiple Targets wants ascending channels; sending in channel order costs nothing.
+        servos.sort(key=lambda s: s.channel)
+    return Calibration(kind, model, protocol, device_number, crc, reply_timeout, watchdog, tuple(servos))
+
+
+def _controller(doc: dict, path: str) -> tuple:
+    """The [controller] table: (kind, model, protocol, device_number, crc, reply_timeout, watchdog)."""
     ctl = doc.get("controller")
     if not isinstance(ctl, dict):
         raise InputError(f"{path}: missing [controller] table; start from `cpgjax calibrate --template MODEL --out {os.path.basename(path)}`")
@@ -174,70 +192,66 @@ def parse(doc: dict, path: str = "calibration") -> Calibration:
     watchdog = _num(path, "[controller]", "watchdog", ctl.get("watchdog", 0.1 if kind == "dynamixel" else 0.0))
     if not 0 <= watchdog <= 127 * 0.02:
         raise InputError(f"{path}: [controller] watchdog must be 0..2.54 s (20 ms steps)")
+    return kind, model, protocol, device_number, crc, reply_timeout, watchdog
 
-    raw = doc.get("servo")
-    if not isinstance(raw, list) or not raw:
-        raise InputError(f"{path}: no [[servo]] tables; add one per servo")
+
+def _servo(s, where: str, kind: str, path: str) -> Servo:
+    """One [[servo]] table of a ``kind`` calibration."""
     out_key = "pulse_range" if kind == "maestro" else "position_range"
-    servos = []
-    for i, s in enumerate(raw):
-        where = f"servo {i + 1}"
-        if not isinstance(s, dict):
-            raise InputError(f"{path}: {where} is not a table")
-        allowed = {"joint", "channel", "id", "joint_range", out_key, "sign", "offset", "limits", "rest", "max_speed"}
-        extra = sorted(set(s) - allowed)
-        if extra:
-            raise InputError(f"{path}: {where}: unknown key {extra[0]!r}" + (
-                f" (a {kind} calibration uses {out_key})" if extra[0] in ("pulse_range", "position_range") else ""))
-        for key in ("joint", "joint_range", out_key):
-            if key not in s:
-                raise InputError(f"{path}: {where}: missing {key}")
-        chan_key = "channel" if kind == "maestro" else "id"
-        if chan_key not in s:
-            raise InputError(f"{path}: {where}: missing {chan_key}")
-        joint = _int(path, where, "joint", s["joint"])
-        channel = _int(path, where, chan_key, s[chan_key])
-        if not 0 <= joint < 2**31:
-            raise InputError(f"{path}: {where}: joint {joint} is not a CPG output index (0, 1, ...)")
-        if kind == "maestro" and not 0 <= channel <= 23:
-            raise InputError(f"{path}: {where}: channel {channel} outside 0..23")
-        if kind == "dynamixel" and not 0 <= channel <= 252:
-            raise InputError(f"{path}: {where}: id {channel} outside 0..252")
-        jr = _pair(path, where, "joint_range", s["joint_range"])
-        orng = _pair(path, where, out_key, s[out_key])
-        if jr[1] <= jr[0]:
-            raise InputError(f"{path}: {where}: joint_range must be increasing, got [{jr[0]}, {jr[1]}]")
-        if orng[0] == orng[1]:
-            raise InputError(f"{path}: {where}: {out_key} must span a range, got [{orng[0]}, {orng[1]}]")
-        lo_ok, hi_ok = MAESTRO_PULSE_US if kind == "maestro" else DXL_COUNTS
-        if min(orng) < lo_ok or max(orng) > hi_ok:
-            unit = "µs" if kind == "maestro" else "counts"
-            raise InputError(f"{path}: {where}: {out_key} [{orng[0]:g}, {orng[1]:g}] outside the device's {lo_ok:g}..{hi_ok:g} {unit}")
-        sign = _int(path, where, "sign", s.get("sign", 1))
-        if sign not in (1, -1):
-            raise InputError(f"{path}: {where}: sign must be 1 or -1")
-        offset = _num(path, where, "offset", s.get("offset", 0.0))
-        limits = _pair(path, where, "limits", s.get("limits", list(jr)))
-        if limits[1] <= limits[0]:
-            raise InputError(f"{path}: {where}: limits must be increasing")
-        lo_j, hi_j = jr[0] - offset, jr[1] - offset
-        if limits[0] < lo_j - 1e-9 or limits[1] > hi_j + 1e-9:
-            raise InputError(f"{path}: {where}: limits [{limits[0]:g}, {limits[1]:g}] reach outside joint_range minus offset [{lo_j:g}, {hi_j:g}]; narrow them")
-        rest = _num(path, where, "rest", s.get("rest", 0.5 * (limits[0] + limits[1])))
-        if not limits[0] <= rest <= limits[1]:
-            raise InputError(f"{path}: {where}: rest {rest:g} outside limits [{limits[0]:g}, {limits[1]:g}]")
-        if "max_speed" not in s:
-            raise InputError(f"{path}: {where}: missing max_speed (joint units per second)")
-        max_speed = _num(path, where, "max_speed", s["max_speed"], positive=True)
-        servos.append(Servo(joint, channel, jr, orng, sign, offset, limits, rest, max_speed))
-    chans = [s.channel for s in servos]
-    dup = sorted({c for c in chans if chans.count(c) > 1})
-    if dup:
-        raise InputError(f"{path}: {'channel' if kind == 'maestro' else 'id'} {dup[0]} is used by more than one servo")
-    if kind == "maestro":
-        # Set Multiple Targets wants ascending channels; sending in channel order costs nothing.
-        servos.sort(key=lambda s: s.channel)
-    return Calibration(kind, model, protocol, device_number, crc, reply_timeout, watchdog, tuple(servos))
+    if not isinstance(s, dict):
+        raise InputError(f"{path}: {where} is not a table")
+    allowed = {"joint", "channel", "id", "joint_range", out_key, "sign", "offset", "limits", "rest", "max_speed"}
+    extra = sorted(set(s) - allowed)
+    if extra:
+        raise InputError(f"{path}: {where}: unknown key {extra[0]!r}" + (
+            f" (a {kind} calibration uses {out_key})" if extra[0] in ("pulse_range", "position_range") else ""))
+    for key in ("joint", "joint_range", out_key):
+        if key not in s:
+            raise InputError(f"{path}: {where}: missing {key}")
+    chan_key = "channel" if kind == "maestro" else "id"
+    if chan_key not in s:
+        raise InputError(f"{path}: {where}: missing {chan_key}")
+    joint = _int(path, where, "joint", s["joint"])
+    channel = _int(path, where, chan_key, s[chan_key])
+    if not 0 <= joint < 2**31:
+        raise InputError(f"{path}: {where}: joint {joint} is not a CPG output index (0, 1, ...)")
+    if kind == "maestro" and not 0 <= channel <= 23:
+        raise InputError(f"{path}: {where}: channel {channel} outside 0..23")
+    if kind == "dynamixel" and not 0 <= channel <= 252:
+        raise InputError(f"{path}: {where}: id {channel} outside 0..252")
+    jr, orng = _ranges(s, where, kind, out_key, path)
+    sign = _int(path, where, "sign", s.get("sign", 1))
+    if sign not in (1, -1):
+        raise InputError(f"{path}: {where}: sign must be 1 or -1")
+    offset = _num(path, where, "offset", s.get("offset", 0.0))
+    limits = _pair(path, where, "limits", s.get("limits", list(jr)))
+    if limits[1] <= limits[0]:
+        raise InputError(f"{path}: {where}: limits must be increasing")
+    lo_j, hi_j = jr[0] - offset, jr[1] - offset
+    if limits[0] < lo_j - 1e-9 or limits[1] > hi_j + 1e-9:
+        raise InputError(f"{path}: {where}: limits [{limits[0]:g}, {limits[1]:g}] reach outside joint_range minus offset [{lo_j:g}, {hi_j:g}]; narrow them")
+    rest = _num(path, where, "rest", s.get("rest", 0.5 * (limits[0] + limits[1])))
+    if not limits[0] <= rest <= limits[1]:
+        raise InputError(f"{path}: {where}: rest {rest:g} outside limits [{limits[0]:g}, {limits[1]:g}]")
+    if "max_speed" not in s:
+        raise InputError(f"{path}: {where}: missing max_speed (joint units per second)")
+    max_speed = _num(path, where, "max_speed", s["max_speed"], positive=True)
+    return Servo(joint, channel, jr, orng, sign, offset, limits, rest, max_speed)
+
+
+def _ranges(s: dict, where: str, kind: str, out_key: str, path: str):
+    """A servo's joint_range (increasing) and output range (a span inside what the device takes)."""
+    jr = _pair(path, where, "joint_range", s["joint_range"])
+    orng = _pair(path, where, out_key, s[out_key])
+    if jr[1] <= jr[0]:
+        raise InputError(f"{path}: {where}: joint_range must be increasing, got [{jr[0]}, {jr[1]}]")
+    if orng[0] == orng[1]:
+        raise InputError(f"{path}: {where}: {out_key} must span a range, got [{orng[0]}, {orng[1]}]")
+    lo_ok, hi_ok = MAESTRO_PULSE_US if kind == "maestro" else DXL_COUNTS
+    if min(orng) < lo_ok or max(orng) > hi_ok:
+        unit = "µs" if kind == "maestro" else "counts"
+        raise InputError(f"{path}: {where}: {out_key} [{orng[0]:g}, {orng[1]:g}] outside the device's {lo_ok:g}..{hi_ok:g} {unit}")
+    return jr, orng
 
 
 def load(path: str) -> Calibration:
@@ -261,8 +275,6 @@ def template(model, kind: str = "maestro") -> str:
     """A commented calibration for ``model``: joint i on channel/ID i, each
     joint's demo range (plus a quarter of its span each side) mapped onto
     1000..2000 µs (Maestro) or 1536..2560 counts, +-45 degrees (DYNAMIXEL X)."""
-    from cpgjax import cycle as cyc
-
     if kind not in KINDS:
         raise InputError(f"unknown controller kind {kind!r}; use maestro or dynamixel")
     pts = cyc.sample(model.cycle, 512)
