@@ -30,9 +30,16 @@ import sys
 import threading
 import time
 
+import serial
+
 from cpgjax import files
 from cpgjax.cli_args import add_base_option, open_model
 from cpgjax.errors import InputError
+from cpgjax.hardware import calibration as calib
+from cpgjax.hardware import dynamixel as dxl
+from cpgjax.hardware import maestro as ms
+from cpgjax.hardware import step as hstep
+from cpgjax.hardware import streamer
 
 DEFAULT_BAUD = {"maestro": 115200, "dynamixel": 57600}
 CHANNELS = {"maestro": (0, 23), "dynamixel": (0, 252)}  # Mini Maestro 24 channels; DYNAMIXEL IDs (253+ reserved/broadcast)
@@ -52,8 +59,6 @@ def parse_device(spec: str):
 
 
 def open_port(port: str, baud: int, write_timeout: float = 0.5):
-    import serial
-
     try:
         return serial.Serial(port, baudrate=baud, timeout=0, write_timeout=write_timeout)
     except (serial.SerialException, OSError, ValueError) as e:
@@ -123,8 +128,6 @@ def _check_out(path: str, flag: str, inputs=()) -> str:
 
 
 def _calibrate(args) -> int:
-    from cpgjax.hardware import calibration as calib
-
     if args.template:
         if args.device:
             raise InputError("give either --template MODEL --out FILE or --device ... --channel N, not both")
@@ -149,33 +152,13 @@ def _calibrate(args) -> int:
 def _jog(args) -> int:
     """Move one servo from stdin lines: a number goes there (ramped), +N / -N nudge,
     'off' releases, 'q' quits (and releases)."""
-    from cpgjax.hardware import dynamixel as dxl
-    from cpgjax.hardware import maestro as ms
-
     kind, path, baud = parse_device(args.device)
     ch = int(args.channel)
     lo_ch, hi_ch = CHANNELS[kind]
     if not lo_ch <= ch <= hi_ch:
         what = "Maestro channel" if kind == "maestro" else "DYNAMIXEL ID"
         raise InputError(f"--channel {ch}: a {what} is {lo_ch}..{hi_ch}")
-    if kind == "maestro":
-        lo, hi, unit, rate = 500.0, 2500.0, "µs", 1000.0  # µs/s while moving
-        pos = args.start if args.start is not None else 1500.0
-
-        def move(v):
-            return ms.set_target(ch, int(round(v * 4)))
-
-        def off():
-            return ms.set_target(ch, 0)
-    else:
-        lo, hi, unit, rate = 0.0, 4095.0, "counts", 2000.0
-        pos = args.start if args.start is not None else 2048.0
-
-        def move(v):
-            return dxl.write(ch, dxl.GOAL_POSITION, int(round(v)))
-
-        def off():
-            return dxl.write(ch, dxl.TORQUE_ENABLE, 0)
+    lo, hi, unit, rate, pos, move, off = _jog_commands(kind, ch, args.start)
     if not lo <= pos <= hi:
         raise InputError(f"--start {pos:g} outside {lo:g}..{hi:g} {unit}")
     port = open_port(path, baud)
@@ -221,6 +204,29 @@ def _jog(args) -> int:
     return 0
 
 
+def _jog_commands(kind: str, ch: int, start: float | None):
+    """(lo, hi, unit, speed while moving per s, start position, move(v) -> packet, off() -> packet) of one servo."""
+    if kind == "maestro":
+        lo, hi, unit, rate = 500.0, 2500.0, "µs", 1000.0  # µs/s while moving
+        pos = start if start is not None else 1500.0
+
+        def move(v):
+            return ms.set_target(ch, int(round(v * 4)))
+
+        def off():
+            return ms.set_target(ch, 0)
+    else:
+        lo, hi, unit, rate = 0.0, 4095.0, "counts", 2000.0
+        pos = start if start is not None else 2048.0
+
+        def move(v):
+            return dxl.write(ch, dxl.GOAL_POSITION, int(round(v)))
+
+        def off():
+            return dxl.write(ch, dxl.TORQUE_ENABLE, 0)
+    return lo, hi, unit, rate, pos, move, off
+
+
 def _stdin_control(q: "queue.Queue"):
     for line in sys.stdin:
         parts = line.split()
@@ -235,12 +241,17 @@ def _stdin_control(q: "queue.Queue"):
 
 
 def _stream(args) -> int:
-    from cpgjax.hardware import calibration as calib
-    from cpgjax.hardware import step as hstep
-    from cpgjax.hardware import streamer
-
     kind, path, baud = parse_device(args.device)
-    # Outputs first: a bad --log / --telemetry costs nothing, and no port is opened.
+    _check_stream_outputs(args)
+    model, cal, cfg = _stream_inputs(args, kind, baud)
+    control = _control(args.control)
+    res = _play(args, path, baud, model, cal, cfg, control)
+    _report(args, cal, res)
+    return res.code
+
+
+def _check_stream_outputs(args) -> None:
+    """Outputs first: a bad --log / --telemetry costs nothing, and no port is opened."""
     inputs = (args.model, args.calibration, args.base_file)
     if args.log is not None:
         _check_out(args.log, "--log", inputs)
@@ -248,6 +259,10 @@ def _stream(args) -> int:
         _check_out(args.telemetry, "--telemetry", inputs)
     if args.log is not None and args.telemetry is not None and files.resolve(args.log) == files.resolve(args.telemetry):
         raise InputError(f"--log and --telemetry are the same file {args.log!r}; give two names")
+
+
+def _stream_inputs(args, kind: str, baud: int):
+    """The model, the calibration and the StreamConfig, each refused in one line before any port."""
     model = open_model(args, "model")
     if args.backend == "numpy" and not hstep.numpy_supported(model.params):
         hstep.numpy_step(model.params, 1.0 / args.rate, args.method)  # refuses in one line, before any port
@@ -263,7 +278,13 @@ def _stream(args) -> int:
                                 tau=args.tau, method=args.method, backend=args.backend, realtime=args.realtime)
     # The dry run rehearses the real one: the same line limit applies.
     streamer.check_rate(cal, args.rate, baud, cfg.poll_period)
-    stop = streamer.Stop()
+    return model, cal, cfg
+
+
+def _control(enabled: bool):
+    """With --control: a thread reading stdin and the ``control()`` the stream polls; else None."""
+    if not enabled:
+        return None
     controls: queue.Queue = queue.Queue()
 
     def control():
@@ -274,11 +295,17 @@ def _stream(args) -> int:
             except queue.Empty:
                 return out
 
-    def warn(line):
-        print(f"cpgjax: warning: {line}", file=sys.stderr, flush=True)
+    threading.Thread(target=_stdin_control, args=(controls,), daemon=True).start()
+    return control
 
-    if args.control:
-        threading.Thread(target=_stdin_control, args=(controls,), daemon=True).start()
+
+def _warn(line):
+    print(f"cpgjax: warning: {line}", file=sys.stderr, flush=True)
+
+
+def _play(args, path: str, baud: int, model, cal, cfg, control):
+    """Run the stream with SIGINT/SIGTERM as stop requests, on the port (or a DryPort), logging if asked."""
+    stop = streamer.Stop()
     old = {sig: signal.signal(sig, lambda n, f: stop.request(signal.Signals(n).name)) for sig in (signal.SIGINT, signal.SIGTERM)}
     log = None
     try:
@@ -289,7 +316,7 @@ def _stream(args) -> int:
                 port = streamer.DryPort(log)
             elif log is not None:
                 port = _LoggedPort(port, log)
-            res = streamer.run(model, cal, port, cfg, stop=stop, control=control if args.control else None, warn=warn)
+            return streamer.run(model, cal, port, cfg, stop=stop, control=control, warn=_warn)
         finally:
             if port is not None:
                 try:
@@ -301,6 +328,10 @@ def _stream(args) -> int:
             signal.signal(sig, h)
         if log is not None:
             log.close()
+
+
+def _report(args, cal, res) -> None:
+    """The telemetry line on stdout (and --telemetry), and one line on stderr saying why it stopped."""
     summary = res.telemetry.summary()
     summary.update(reason=res.reason, rested=res.rested, released=res.released, dry_run=bool(args.dry_run))
     text = json.dumps(summary, allow_nan=False)  # strict JSON: a NaN here is a bug, and fails loudly
@@ -314,7 +345,6 @@ def _stream(args) -> int:
         print(f"cpgjax: {head}; {what}", file=sys.stderr, flush=True)
     else:
         print(f"cpgjax: {head}", file=sys.stderr, flush=True)
-    return res.code
 
 
 class _LoggedPort:
