@@ -7,14 +7,13 @@ its last byte; host bytes on the line during an answer are a collision
 (counted, the instruction lost, the answer corrupted). On a pty nothing
 collides physically, so this model is what makes "no collision" testable.
 
-Measured on the shared 2-core test host, the default settings (100 Hz,
-57600 baud, two servos, health read every 0.1 s): 10 health reads a second,
-each holding back exactly one tick, whose target went out ~4.7 ms after its
-deadline (the reply is due 14.0 ms after the polling tick's deadline), no
-slot skipped, no collision, no lost packet. With other jobs on the host the
-reply can reach the streamer past the next deadline (single waits up to 70 ms
-seen at load average 7 on 2 cores), and then the slots it outlasts are
-skipped: the bounds below allow that, but not a collision or a lost packet.
+At the default settings (100 Hz, 57600 baud, two servos, health read every
+0.1 s) there are 10 health reads a second, each answered 14.0 ms after its
+polling tick's deadline, so each holds back one tick, whose target goes out
+as soon as the reply is in: no slot skipped, no collision, no lost packet.
+On a loaded host the reply can reach the streamer past the next deadline,
+and then the slots it outlasts are skipped: the bounds below allow that, but
+not a collision or a lost packet.
 """
 import json
 import time
@@ -177,8 +176,8 @@ def test_default_rate_at_57600_baud_streams_without_collisions(files, tmp_path, 
     # writes wait only around health exchanges: at most the one tick each poll holds back at 100 Hz,
     # its target sent as soon as the reply is in. The reply is due 4 ms after that tick's deadline;
     # only a host (or emulator thread) delayed past the next deadline makes a wait skip a slot.
-    # The timing bounds below are loose (a test worker beside another that compiles JAX on 2 cores wakes
-    # late by up to tens of ms); what must hold exactly is above: no collision, every write received.
+    # The timing bounds below are loose (a test worker on a loaded host can wake late by tens of ms);
+    # what must hold exactly is above: no collision, every write received.
     assert 1 <= tel["line_waits"] <= tel["polls"] and tel["line_wait_us"]["p50"] < 50_000, tel
     assert tel["motion_ticks"] + tel["overruns"] + tel["line_skips"] >= 100
     assert len(gaps) >= tel["polls"] and np.all(gaps >= 0) and np.median(gaps) < 0.02, gaps

@@ -4,14 +4,12 @@ no files behind and open no port.
 
 Timing tolerances. The stream ends at the first tick at or after
 t0 + duration, so on time it ends exactly then and a late tick ends it late by
-its lateness. Measured on the shared 2-core test host (other jobs running):
-tick lateness max 3-8 ms at 200 and 2000 Hz, signal -> first ramp packet
-0.5-1.4 ms at 2000 Hz. The bounds below allow 50 ms of lateness (an order of
-magnitude above what was seen, so a loaded CI host still passes) and are
-still far below what the old tick-counting loop did (10 s for a 1 s run at
-20 kHz, 11-40 s to obey a signal at 100 kHz). Motion and ramp are measured
-where the servos would see them: the emulator timestamps every target packet
-as it reads it.
+its lateness. A tick's lateness stays within a few ms even on a busy host, and
+a signal reaches the first ramp packet within about ``STOP_CHECK_S`` plus one
+tick; the bounds below allow 50 ms of lateness, an order of magnitude more,
+so a loaded CI host still passes. Motion and ramp are measured where the
+servos would see them: the emulator timestamps every target packet as it
+reads it.
 """
 import json
 import os
@@ -32,11 +30,11 @@ from cpgjax.hardware import demo, emulator, streamer
 
 LATE_S = 0.050  # lateness allowed at the end of a run on a loaded host (see module docstring)
 # What streamer.run does before the first tick (gc.collect of a process holding JAX, the first
-# CPG step, the handshake): ~10 ms idle, up to ~0.1 s seen at load average 5 on 2 cores, and over
-# 1 s in a test worker that holds the whole suite's compiled programs. Not what these tests bound:
-# the stop tests below time from the stop request, the duration tests from the first tick.
+# CPG step, the handshake) is quick when idle but can exceed a second in a test worker that holds
+# the whole suite's compiled programs. Not what these tests bound: the stop tests below time from
+# the stop request, the duration tests from the first tick.
 STARTUP_S = 5.0
-STOP_S = 0.100  # a signal must take effect within this (the brief's bound)
+STOP_S = 0.100  # a signal must take effect within this
 
 
 def strict_loads(text):
@@ -131,7 +129,7 @@ def test_duration_is_wall_time(files, rate):
     if not tel["degraded"]:
         assert tel["achieved_hz"] >= 0.9 * rate
     if rate == 200:
-        assert not tel["degraded"], tel  # 200 Hz is held even on a loaded 2-core host (p50 work ~0.2 ms of 5 ms)
+        assert not tel["degraded"], tel  # 200 Hz is held even on a loaded host: a tick's work is a small part of its 5 ms
 
 
 def test_a_held_rate_past_the_warning_check_is_not_degraded(files):

@@ -87,6 +87,16 @@ def test_maestro_targets_packet_batches_by_model():
     assert framed == body + bytes((ms.crc7(body),))
 
 
+def fed_in_pieces(decoder, data: bytes, rng, most: int) -> list:
+    """What ``decoder.feed`` returns for ``data`` fed in random pieces of 1..``most`` bytes."""
+    out, i = [], 0
+    while i < len(data):
+        n = rng.randrange(1, most + 1)
+        out += decoder.feed(data[i:i + n])
+        i += n
+    return out
+
+
 def _maestro_stream():
     return (ms.set_target(2, 6000) + ms.set_multiple_targets(3, [0, 6000]) + ms.get_errors()
             + ms.pololu(ms.set_speed(5, 140), 12) + ms.get_position(4))
@@ -99,13 +109,7 @@ def test_maestro_parser_same_result_for_any_split():
     assert whole[0].value() == 6000 and whole[3].device == 12 and whole[3].value() == 140
     rng = random.Random(1)
     for _ in range(50):
-        p = ms.Parser()
-        out, i = [], 0
-        while i < len(stream):
-            n = rng.randrange(1, 5)
-            out += p.feed(stream[i:i + n])
-            i += n
-        assert out == whole
+        assert fed_in_pieces(ms.Parser(), stream, rng, 4) == whole
     one = ms.Parser()
     assert sum((one.feed(bytes((b,))) for b in stream), []) == whole
 
@@ -210,14 +214,8 @@ def test_dxl_reader_same_result_for_any_split_and_garbage():
     assert [p.instruction for p in whole] == [dxl.PING, dxl.SYNC_WRITE, dxl.WRITE, dxl.STATUS]
     rng = random.Random(3)
     for _ in range(50):
-        r = dxl.PacketReader()
         noisy = bytes(rng.randrange(256) for _ in range(5)).replace(b"\xff", b"\x00") + stream
-        out, i = [], 0
-        while i < len(noisy):
-            n = rng.randrange(1, 9)
-            out += r.feed(noisy[i:i + n])
-            i += n
-        assert out == whole
+        assert fed_in_pieces(dxl.PacketReader(), noisy, rng, 8) == whole
 
 
 def test_dxl_reader_reports_crc_error_and_resyncs():

@@ -17,17 +17,22 @@ RATE = 200.0
 T = 1.0 / RATE
 
 
-def maestro_cal(n=2, *, model="mini", protocol="compact", crc=False, max_speed=4.0, reply_timeout=0.25):
-    servos = "".join(f"""
+def servo_tables(channels, channel_key: str, out_range: str, max_speed) -> str:
+    """One [[servo]] table per channel: joint j on channels[j], joint range [-1, 1] onto ``out_range``."""
+    return "".join(f"""
 [[servo]]
 joint = {j}
-channel = {j}
+{channel_key} = {c}
 joint_range = [-1.0, 1.0]
-pulse_range = [1000.0, 2000.0]
+{out_range}
 limits = [-0.6, 0.6]
 rest = 0.0
 max_speed = {max_speed}
-""" for j in range(n))
+""" for j, c in enumerate(channels))
+
+
+def maestro_cal(n=2, *, model="mini", protocol="compact", crc=False, max_speed=4.0, reply_timeout=0.25):
+    servos = servo_tables(range(n), "channel", "pulse_range = [1000.0, 2000.0]", max_speed)
     doc = f"""
 [controller]
 kind = "maestro"
@@ -40,16 +45,7 @@ reply_timeout = {reply_timeout}
 
 
 def dxl_cal(ids=(1, 2)):
-    servos = "".join(f"""
-[[servo]]
-joint = {j}
-id = {i}
-joint_range = [-1.0, 1.0]
-position_range = [1024, 3072]
-limits = [-0.6, 0.6]
-rest = 0.0
-max_speed = 4.0
-""" for j, i in enumerate(ids))
+    servos = servo_tables(ids, "id", "position_range = [1024, 3072]", 4.0)
     return calib.parse(tomllib.loads('[controller]\nkind = "dynamixel"\nwatchdog = 0.1\n' + servos), "test")
 
 
