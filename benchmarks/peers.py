@@ -5,7 +5,7 @@
 """
 import sys
 
-from cpgjax.bench.cli import main
+from cpgjax.cli import main
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(["bench", "peers", *sys.argv[1:]]))

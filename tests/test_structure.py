@@ -30,8 +30,8 @@ def _modules() -> dict[str, str]:
 
 
 def _imports(mod: str, path: str, mods: dict) -> set[str]:
-    """Every cpgjax module ``mod`` imports, anywhere in the file (a submodule's import of its own parent
-    package is Python's doing, not an edge)."""
+    """Every cpgjax module ``mod`` imports, anywhere in the file, also by name through importlib (a
+    submodule's import of its own parent package is Python's doing, not an edge)."""
     pkg = mod if path.endswith("__init__.py") else mod.rpartition(".")[0]
     names = set()
     for node in ast.walk(ast.parse(open(path).read())):
@@ -44,6 +44,8 @@ def _imports(mod: str, path: str, mods: dict) -> set[str]:
             else:
                 base = node.module
             names |= {base} | {f"{base}.{a.name}" for a in node.names}
+        elif isinstance(node, ast.Constant) and isinstance(node.value, str) and node.value in mods:
+            names.add(node.value)  # a module imported by name (importlib), as cli.py loads its command modules
     out = set()
     for name in names:
         while name and name not in mods:
@@ -89,6 +91,7 @@ def test_no_import_cycles():
     mods = _modules()
     graph = {m: _imports(m, p, mods) for m, p in mods.items()}
     assert "cpgjax.basin.engine" in graph and graph["cpgjax.basin.engine"]  # the walk sees the package
+    assert "cpgjax.hardware.cli" in graph["cpgjax.cli"]  # and the command modules cli.py loads by name
     assert _cycles(graph) == []
 
 

@@ -2,10 +2,8 @@
 from __future__ import annotations
 
 import shlex
-import sys
 
 from cpgjax.bench import peers
-from cpgjax.cli import main as cli_main
 from cpgjax.cli_args import positive, seed_arg
 from cpgjax.errors import InputError
 
@@ -58,8 +56,3 @@ def run_peers(args) -> int:
     print(f"{n} demo(s), {sum(len(d['methods']) for d in res['demos'])} runs in {res['wall_seconds']:.0f} s: "
           f"{args.out}/report.md, {args.out}/results.json" + ("" if args.no_figures else f", {args.out}/figures/"))
     return 0
-
-
-def main(argv=None) -> int:
-    """``python benchmarks/peers.py [args]`` is ``cpgjax bench peers [args]``."""
-    return cli_main(["bench", "peers", *(sys.argv[1:] if argv is None else argv)])
