@@ -52,7 +52,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from cpgjax import cpg  # noqa: E402
+from cpgjax import cpg, orbit  # noqa: E402
 from cpgjax import cycle as cyc  # noqa: E402
 from cpgjax.basin import engine, fused, reference as ref_mod  # noqa: E402
 from cpgjax.basin.testing import circle_model  # noqa: E402
@@ -176,7 +176,7 @@ def pydmps_rate(steps):
 
 for width in args.widths:
     m = circle_model(width=width, seed=0)
-    prm = ref_mod.as_f32(m.params)
+    prm = orbit.as_f32(m.params)
     fl = flops_per_step(prm)
     dt = jnp.float32(m.period / 200)
     say(f"width {width}: {fl} flop per CPG step (map GEMMs)")
@@ -191,7 +191,7 @@ for width in args.widths:
         res["jit_vmap_scan"] = row("jit(vmap(scan)) baseline", timed(lambda: base(q0)), N, S, fl)
 
     plan = engine.make_plan(m.period, S * float(dt), float(dt), 0.5)
-    poly = ref_mod.coarse_polyline(cyc.sample(m.cycle, 512), 0.01 * cyc.size(m.cycle))
+    poly = orbit.coarse_polyline(cyc.sample(m.cycle, 512), 0.01 * cyc.size(m.cycle))
     a = (prm, poly, jnp.float32(0.01 * cyc.size(m.cycle)), dt)
     devs = tuple(jax.local_devices())
     with FP32():

@@ -3,8 +3,7 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from cpgjax import basin, cpg
-from cpgjax import cycle as cyc
+from cpgjax import basin, cpg, orbit
 from cpgjax.basin import reference as ref_mod
 from cpgjax.errors import InputError
 
@@ -48,7 +47,7 @@ def test_reference_cycle_of_hopf_is_the_unit_circle():
 def _manual(m, starts, dt, plan, tol_abs, poly, method="euler"):
     """The sweep's decision recomputed from plain cpg.step rollouts, checkpoint by checkpoint."""
     f = jax.jit(jax.vmap(lambda q: cpg.final_state(m.params, q, plan.every, dt, method)))
-    dist = jax.jit(jax.vmap(lambda q: ref_mod.distance(poly, q)))
+    dist = jax.jit(jax.vmap(lambda q: orbit.distance(poly, q)))
     q = jnp.asarray(starts, jnp.float32)
     far = np.where(np.asarray(dist(q)) <= tol_abs, -1, 0)
     for k in range(1, plan.n_ckpt + 1):
@@ -64,7 +63,7 @@ def test_reference_sweep_matches_plain_rollout(method):
     res = basin.sweep(m, starts, duration=1.0, backend="reference", method=method, tol=0.05)
     plan = make_plan(m.period, 1.0, m.period / 200, 0.5)
     ref = basin.reference_cycle(m)
-    poly = ref_mod.coarse_polyline(ref, res.tol)
+    poly = orbit.coarse_polyline(ref, res.tol)
     q, far = _manual(m, starts, res.dt, plan, res.tol, poly, method)
     np.testing.assert_allclose(res.final_state, q, rtol=1e-5, atol=1e-5)
     conv = far <= plan.n_ckpt - plan.hold
@@ -117,14 +116,14 @@ def test_bad_input_raises_one_line():
 def test_padded_polyline_gives_the_same_distances():
     m = circle_model(width=16)
     ref = ref_mod.reference_cycle(m)
-    a = ref_mod.coarse_polyline(ref, 0.05, max_points=64)
-    b = ref_mod.coarse_polyline(ref, 0.05, max_points=64, pad_to=256)
+    a = orbit.coarse_polyline(ref, 0.05, max_points=64)
+    b = orbit.coarse_polyline(ref, 0.05, max_points=64, pad_to=256)
     assert a.a.shape[0] < 256 == b.a.shape[0]
     q = jnp.asarray(np.random.default_rng(0).normal(size=(64, 2)), jnp.float32)
     last = 0.5 * (a.a[-1] + a.a[0])  # the middle of the closing edge: phase just below 2 pi
     q = jnp.concatenate([q, jnp.stack([last, 1.02 * last])])
-    da, pa = jax.vmap(ref_mod.nearest, in_axes=(None, 0))(a, q)
-    db, pb = jax.vmap(ref_mod.nearest, in_axes=(None, 0))(b, q)
+    da, pa = jax.vmap(orbit.nearest, in_axes=(None, 0))(a, q)
+    db, pb = jax.vmap(orbit.nearest, in_axes=(None, 0))(b, q)
     np.testing.assert_array_equal(np.asarray(da), np.asarray(db))
     np.testing.assert_allclose(np.asarray(pa), np.asarray(pb), atol=1e-5)
 
@@ -136,10 +135,10 @@ def test_distance_batch_equals_the_min_over_every_edge(pad):
     ph = np.linspace(0, 2 * np.pi, 300, endpoint=False)
     ring = np.stack([np.cos(ph), 0.5 * np.sin(2 * ph), 0.2 * np.cos(3 * ph), np.sin(ph), 0.3 * np.cos(2 * ph),
                      0.1 * np.sin(5 * ph)], 1)
-    poly = ref_mod.coarse_polyline(ring, 0.003, max_points=256, pad_to=pad)
+    poly = orbit.coarse_polyline(ring, 0.003, max_points=256, pad_to=pad)
     rng = np.random.default_rng(1)
     q = ring[rng.integers(0, 300, 512)] + 0.05 * rng.normal(size=(512, 6))
-    real = np.asarray(ref_mod.coarse_polyline(ring, 0.003, max_points=256).a)  # without the padding vertices
+    real = np.asarray(orbit.coarse_polyline(ring, 0.003, max_points=256).a)  # without the padding vertices
     closing = 0.5 * (real[0] + real[-1])  # on the closing edge
     q = jnp.asarray(np.concatenate([q, [closing, closing + 0.01]]), jnp.float32)
 
@@ -150,8 +149,8 @@ def test_distance_batch_equals_the_min_over_every_edge(pad):
         return jnp.sqrt(jnp.min(jnp.sum(r * r, -1), 1))
 
     w = jnp.asarray(rng.normal(size=q.shape[0]), jnp.float32)
-    np.testing.assert_allclose(np.asarray(ref_mod.distance_batch(poly, q)), np.asarray(brute(q)), rtol=1e-6, atol=1e-7)
-    g = jax.grad(lambda x: jnp.sum(w * ref_mod.distance_batch(poly, x)))(q)
+    np.testing.assert_allclose(np.asarray(orbit.distance_batch(poly, q)), np.asarray(brute(q)), rtol=1e-6, atol=1e-7)
+    g = jax.grad(lambda x: jnp.sum(w * orbit.distance_batch(poly, x)))(q)
     g_ref = jax.grad(lambda x: jnp.sum(w * brute(x)))(q)
     np.testing.assert_allclose(np.asarray(g), np.asarray(g_ref), atol=1e-4)
 

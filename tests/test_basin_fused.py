@@ -4,10 +4,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from cpgjax import basin
+from cpgjax import basin, orbit
 from cpgjax import cycle as cyc
 from cpgjax.basin import backends, engine, fused, kernels
-from cpgjax.basin import reference as ref_mod
 from cpgjax.basin.testing import circle_model
 
 
@@ -60,11 +59,11 @@ def test_kernel_lowers_to_triton(precision, method, tanh):
     """The GPU kernel's Triton lowering runs here (no GPU needed); compiling it to PTX needs the GPU."""
     m = circle_model(width=64)
     plan = engine.make_plan(1.0, 1.0, 1 / 200, 0.5)
-    poly = ref_mod.coarse_polyline(cyc.sample(m.cycle, 512), 0.03)
+    poly = orbit.coarse_polyline(cyc.sample(m.cycle, 512), 0.03)
     run = kernels.chunk_fn(method, plan, precision=precision, interpret=False, platform="gpu", tanh=tanh)
     exp = jax.export.export(jax.jit(run), platforms=["cuda"],
                             disabled_checks=[jax.export.DisabledSafetyCheck.custom_call("__gpu$xla.gpu.triton")])
-    out = exp(ref_mod.as_f32(m.params), poly, jnp.float32(0.03), jnp.float32(0.005), jnp.zeros((1024, 2), jnp.float32))
+    out = exp(orbit.as_f32(m.params), poly, jnp.float32(0.03), jnp.float32(0.005), jnp.zeros((1024, 2), jnp.float32))
     assert "xla.gpu.triton" in out.mlir_module()
 
 
@@ -120,7 +119,6 @@ def test_kernel_rejects_unknown_options():
 
 # --- CPU fast path: rational tanh and the column-layout rollout ------------------------------------
 
-from cpgjax.basin import fused  # noqa: E402
 from cpgjax.maps import mlp  # noqa: E402
 
 
@@ -205,11 +203,11 @@ def test_fused_rollout_within_float32_rounding_of_reference():
 def test_kernel_falls_back_where_its_weights_overflow_shared_memory(monkeypatch):
     """Width 128 at tf32x3 keeps 256 KiB of weights resident (an H100 has 227): 'auto' takes the XLA path."""
     wide, narrow = circle_model(width=128), circle_model(width=64)
-    assert not kernels.supports(ref_mod.as_f32(wide.params), {"precision": "tf32x3"})
-    assert kernels.supports(ref_mod.as_f32(wide.params), {"precision": "tf32"})
-    assert kernels.supports(ref_mod.as_f32(narrow.params), {"precision": "tf32x3"})
-    assert kernels.supports(ref_mod.as_f32(wide.params), {"precision": "f16x3"})  # fp16 halves: 128 KiB
-    assert kernels.supports(ref_mod.as_f32(wide.params))  # ... the default
+    assert not kernels.supports(orbit.as_f32(wide.params), {"precision": "tf32x3"})
+    assert kernels.supports(orbit.as_f32(wide.params), {"precision": "tf32"})
+    assert kernels.supports(orbit.as_f32(narrow.params), {"precision": "tf32x3"})
+    assert kernels.supports(orbit.as_f32(wide.params), {"precision": "f16x3"})  # fp16 halves: 128 KiB
+    assert kernels.supports(orbit.as_f32(wide.params))  # ... the default
     monkeypatch.setattr(backends, "pick", lambda backend, method: "pallas")  # as on a GPU
     assert engine.setup(wide, 64, options={"precision": "tf32x3"}).backend == "xla"
     assert engine.setup(narrow, 64, options={"precision": "tf32x3"}).backend == "pallas"

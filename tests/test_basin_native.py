@@ -5,7 +5,7 @@ import jax
 import numpy as np
 import pytest
 
-from cpgjax import basin, oscillators
+from cpgjax import basin, orbit, oscillators
 from cpgjax.basin import engine, native
 from cpgjax.basin import reference as ref_mod
 from cpgjax.basin.testing import circle_model
@@ -60,8 +60,8 @@ def test_blocks_and_threads_do_not_change_results():
     m = circle_model(width=16, seed=2)
     starts = basin.box_starts(m, 101, key=7)  # 3 blocks of 32 and a partial one
     plan = engine.make_plan(m.period, 0.3, m.period / 200, 0.5)
-    prm = ref_mod.as_f32(m.params)
-    poly = ref_mod.coarse_polyline(ref_mod.reference_cycle(m), 0.05)
+    prm = orbit.as_f32(m.params)
+    poly = orbit.coarse_polyline(ref_mod.reference_cycle(m), 0.05)
     args = (prm, poly, np.float32(0.05), np.float32(m.period / 200))
     outs = []
     for threads, lo, hi in ((1, 0, 101), (3, 0, 101), (1, 37, 70)):
@@ -79,7 +79,7 @@ def test_auto_takes_native_on_cpu_and_falls_back_where_it_cannot_run(monkeypatch
     assert engine.setup(m, 10**6).backend == "native"
     assert engine.setup(m, 8, options={"tile": 64}).backend == "xla"  # the xla path's knobs
     odd = circle_model(width=12)  # not a multiple of the kernel's register block
-    assert not native.supports(ref_mod.as_f32(odd.params))
+    assert not native.supports(orbit.as_f32(odd.params))
     assert engine.setup(odd, 4096).backend == "xla"
     with pytest.raises(InputError, match="native sweep kernel runs"):
         engine.setup(odd, 8, backend="native")

@@ -13,9 +13,6 @@ from collections import OrderedDict
 
 from cpgjax import cpg
 from cpgjax.orbit import LearnedCycle, learned_cycle as _learned_cycle
-# Their home is cpgjax.orbit; importable here too for the callers of this module's old contents.
-from cpgjax.orbit import Polyline, as_f32, coarse_polyline, distance, distance_batch, nearest, warm_up  # noqa: F401
-from cpgjax.cpg import integrate  # noqa: F401
 
 _CACHE: "OrderedDict[tuple, tuple]" = OrderedDict()
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from cpgjax import basin, cpg, fit
 from cpgjax import cycle as cyc
-from cpgjax.basin.reference import as_f32
+from cpgjax.orbit import as_f32
 from cpgjax.bench import afo, dmp
 from cpgjax.bench.demos import Demo
 

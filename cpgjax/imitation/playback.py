@@ -9,7 +9,7 @@ import numpy as np
 
 from cpgjax import cpg
 from cpgjax.basin import in_band, tube_starts
-from cpgjax.basin.reference import as_f32
+from cpgjax.orbit import as_f32
 from cpgjax.errors import InputError
 from cpgjax.imitation import progress
 from cpgjax.imitation.video import film as film_run
