@@ -1,9 +1,10 @@
 """The explicit one-step integrators every rollout uses: Euler (the seed's eq. 8) and classic RK4.
 
 One signature, ``solver(f, q, h) -> q_next``, for every caller: ``f(q)`` is the time derivative
-at ``q`` and ``h`` the step. The state ``q`` is an array or a list/tuple of arrays (the fused
-sweeps keep a batch as D column vectors). The arithmetic is plain ``+``, ``*`` and ``/``, so the
-same function runs on JAX arrays and tracers, Pallas kernel values and NumPy arrays.
+at ``q`` and ``h`` the step. The state ``q`` is an array or any pytree of arrays (the fused sweeps
+keep a batch as a list of D column vectors, a CPG network its NamedTuple state). The arithmetic
+is plain ``+``, ``*`` and ``/``, so the same function runs on JAX arrays and tracers, Pallas
+kernel values and NumPy arrays.
 
 Where the step is already folded into ``f`` (``f(q)`` returns the increment ``h dq/dt``, as the
 fused sweeps do with their folded weights), pass ``h=None``.
@@ -12,14 +13,17 @@ from __future__ import annotations
 
 from typing import Callable
 
+import jax
+import numpy as np
+
 from cpgjax.errors import InputError
 
 
 def _map(fn, *xs):
-    """fn over the arrays of a state, elementwise over a list/tuple state."""
-    if isinstance(xs[0], (list, tuple)):
-        return type(xs[0])(_map(fn, *parts) for parts in zip(*xs))
-    return fn(*xs)
+    """fn over the arrays of a state: directly on one array (the per-tick host step's case), leaf by leaf on a pytree."""
+    if isinstance(xs[0], (np.ndarray, np.generic, jax.Array)):
+        return fn(*xs)
+    return jax.tree_util.tree_map(fn, *xs)
 
 
 def euler(f: Callable, q, h=None):

@@ -336,7 +336,7 @@ def _kernel(spec: _Spec, *refs):
         return _apply(spec, net2, bl2, pb)
 
     def step(qs):  # each increment is already dt * f(q) (dt folded into f2)
-        return solvers.get(spec.method)(increment, tuple(qs), None)
+        return solvers.get(spec.method)(lambda qs: tuple(increment(qs)), tuple(qs), None)
 
     def far_of(qs, far, k):  # `<=` is False for NaN: a diverged start counts as far
         return jnp.where(_dist2(spec, a_ref, ab_ref, inv_ref, qs) <= tol2, far, k)
