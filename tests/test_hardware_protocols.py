@@ -225,3 +225,52 @@ def test_dxl_reader_reports_crc_error_and_resyncs():
     out = dxl.PacketReader().feed(bytes(bad) + good)
     assert isinstance(out[0], dxl.BadPacket) and out[0].reason == "crc"
     assert out[1] == dxl.Packet(1, dxl.PING, b"", 0)
+
+
+# (e-Manual) Sync Read of Present Position (132, 4 bytes) from IDs 1 and 2, and their answers: 166 and 2079.
+SYNC_READ_1_2 = H("FF FF FD 00 FE 09 00 82 84 00 04 00 01 02 CE FA")
+ANSWER_1 = H("FF FF FD 00 01 08 00 55 00 A6 00 00 00 8C C0")
+ANSWER_2 = H("FF FF FD 00 02 08 00 55 00 1F 08 00 00 BA BE")
+
+
+def test_dxl_sync_read_golden():
+    assert dxl.present_positions([1, 2]) == SYNC_READ_1_2
+    assert dxl.sync_read(dxl.PRESENT_POSITION, [1, 2]) == SYNC_READ_1_2
+    assert dxl.status(1, 0, (166).to_bytes(4, "little")) == ANSWER_1
+    assert dxl.status(2, 0, (2079).to_bytes(4, "little")) == ANSWER_2
+    # Layout for any IDs: broadcast, instruction 0x82, address and length low byte first, then the IDs.
+    pkt = dxl.sync_read(dxl.HARDWARE_ERROR_STATUS, [7, 3, 9])
+    assert pkt[4] == dxl.BROADCAST and pkt[5:7] == H("0A 00") and pkt[7:15] == H("82 46 00 01 00 07 03 09")
+    assert dxl.crc16(pkt[:-2]) == int.from_bytes(pkt[-2:], "little")
+    with pytest.raises(ValueError):
+        dxl.sync_read(dxl.PRESENT_POSITION, [])
+    with pytest.raises(ValueError):
+        dxl.sync_read(dxl.PRESENT_POSITION, [1, dxl.BROADCAST])
+
+
+def test_dxl_sync_read_answers_decode_in_any_pieces():
+    assert dxl.decode_present_positions(ANSWER_1 + ANSWER_2, [1, 2]) == [166, 2079]
+    negative = dxl.status(3, 0, (-5).to_bytes(4, "little", signed=True))  # extended position mode
+    assert dxl.decode_present_positions(negative, [3]) == [-5]
+    rng = random.Random(4)
+    for _ in range(30):
+        got = fed_in_pieces(dxl.PacketReader(), ANSWER_1 + ANSWER_2, rng, 5)
+        assert dxl.sync_read_values(got, [1, 2], 4) == [166, 2079]
+
+
+@pytest.mark.parametrize("answers, problem", [
+    (ANSWER_1, "no answer from DYNAMIXEL ID 2"),
+    (b"", "no answer from DYNAMIXEL ID 1"),
+    (ANSWER_2 + ANSWER_1, "ID 2 answered where ID 1 answers"),
+    (ANSWER_1[:-1] + b"\x00" + ANSWER_2, "bad status packet (crc) where ID 1 answers"),
+    (ANSWER_1 + dxl.status(2, dxl.ERR_ACCESS), "DYNAMIXEL ID 2 reports access error"),
+    (ANSWER_1 + dxl.status(2, 0, H("1F 08")), "DYNAMIXEL ID 2 answered 2 bytes, expected 4"),
+    (ANSWER_1 + ANSWER_2 + ANSWER_2, "1 status packet(s) more than the 2 IDs asked"),
+    (ANSWER_1 + ANSWER_2[:-3], "12 byte(s) outside any whole status packet"),
+    (b"\x00" + ANSWER_1 + ANSWER_2, "1 byte(s) outside any whole status packet"),
+    (ANSWER_1 + SYNC_READ_1_2, "instruction 0x82 where ID 2 answers"),
+])
+def test_dxl_sync_read_bad_answers_say_what(answers, problem):
+    with pytest.raises(dxl.BadReply) as e:
+        dxl.decode_present_positions(answers, [1, 2])
+    assert str(e.value) == problem

@@ -7,6 +7,9 @@ tables, e.g. XM430-W350):
   first) = parameters + 3, instruction, parameters, CRC (2 bytes, low first).
   Broadcast ID is 0xFE; a broadcast Read/Write gets no status packet, and
   Sync Write never does.
+- Sync Read (0x82): broadcast, parameters address (2 bytes) and length (2),
+  then the IDs; each listed servo answers with one status packet carrying
+  ``length`` bytes from ``address``, in the order the IDs are listed.
 - Byte stuffing ("Packet Process"): from the instruction to the last
   parameter, each FF FF FD gets an extra FD; the length and the CRC are of the
   stuffed packet. A receiver checks the CRC over the stuffed bytes, then
@@ -185,6 +188,20 @@ def bus_watchdog(ids, seconds: float) -> bytes:
     return sync_write(BUS_WATCHDOG, ids, [units] * len(list(ids)))
 
 
+def sync_read(item: tuple[int, int], ids) -> bytes:
+    """One broadcast Sync Read of ``item`` from each ID (each answers one status packet, in this order)."""
+    addr, size = item
+    ids = list(ids)
+    if not ids:
+        raise ValueError("sync_read needs at least one ID")
+    return packet(BROADCAST, SYNC_READ, struct.pack("<HH", addr, size) + bytes(_check_id(i, broadcast_ok=False) for i in ids))
+
+
+def present_positions(ids) -> bytes:
+    """Sync Read of Present Position (132, 4 bytes) of ``ids``."""
+    return sync_read(PRESENT_POSITION, ids)
+
+
 def status(dxl_id: int, error: int = 0, params: bytes = b"") -> bytes:
     """A status packet, as a servo sends it (used by the emulator)."""
     return packet(dxl_id, STATUS, bytes((error,)) + bytes(params))
@@ -230,6 +247,11 @@ class PacketReader:
         self._buf = bytearray()
         self.skipped = 0  # bytes dropped while looking for a header
 
+    @property
+    def pending(self) -> int:
+        """Bytes held back as the start of a packet not yet complete."""
+        return len(self._buf)
+
     def feed(self, chunk: bytes) -> list:
         self._buf += chunk
         out: list = []
@@ -268,3 +290,43 @@ class PacketReader:
                 out.append(Packet(raw[4], inst, bytes(body[2:]), body[1]))
             else:
                 out.append(Packet(raw[4], inst, bytes(body[1:]), 0))
+
+
+class BadReply(ValueError):
+    """A Sync Read's answers are not one good status packet per ID, in order: the message says what."""
+
+
+def sync_read_values(replies, ids, size: int, signed: bool = True) -> list[int]:
+    """The values a Sync Read of ``size`` bytes from ``ids`` answered, in ID order.
+
+    ``replies`` are the ``Packet``s / ``BadPacket``s a ``PacketReader`` decoded
+    from the answers, in arrival order. Each ID must answer exactly one status
+    packet, in the order asked, without an error and with ``size`` bytes;
+    anything else raises ``BadReply`` naming the first problem.
+    """
+    ids, replies = list(ids), list(replies)
+    for k, i in enumerate(ids):
+        if k >= len(replies):
+            raise BadReply(f"no answer from DYNAMIXEL ID {i}")
+        p = replies[k]
+        if isinstance(p, BadPacket):
+            raise BadReply(f"bad status packet ({p.reason}) where ID {i} answers")
+        if p.instruction != STATUS or p.id != i:
+            raise BadReply(f"ID {p.id} answered where ID {i} answers" if p.instruction == STATUS
+                           else f"instruction 0x{p.instruction:02x} where ID {i} answers")
+        if p.error & 0x7F:
+            raise BadReply(f"DYNAMIXEL ID {i} reports {error_text(p.error)}")
+        if len(p.params) != size:
+            raise BadReply(f"DYNAMIXEL ID {i} answered {len(p.params)} bytes, expected {size}")
+    if len(replies) > len(ids):
+        raise BadReply(f"{len(replies) - len(ids)} status packet(s) more than the {len(ids)} IDs asked")
+    return [value_of(p.params, signed) for p in replies]
+
+
+def decode_present_positions(data: bytes, ids) -> list[int]:
+    """The Present Positions in the bytes that answered ``present_positions(ids)`` (``BadReply`` if they do not)."""
+    reader = PacketReader()
+    replies = reader.feed(data)
+    if reader.skipped or reader.pending:
+        raise BadReply(f"{reader.skipped + reader.pending} byte(s) outside any whole status packet")
+    return sync_read_values(replies, ids, PRESENT_POSITION[1])
