@@ -2,10 +2,11 @@
 
 Horizons and tolerances come from the dynamics (cpgjax/network/build.py's defaults):
 phase differences relax at rate N W = w (one e-fold per T / 2 pi), a bias change moves at
-1 / tau_gait = w, the modulation filters settle to 2 % in 5.83 tau = 0.42 T. Outputs are
-sampled at dt = T / 200, so a steady step is the peak speed averaged over 2 pi / 200 rad of phase,
-within (2 pi / 200)^2 ~ 1e-3 of dt x peak speed, the most the speed cap lets any step be: steps are
-compared with that 1e-3.
+1 / tau_gait = w, the modulation filters settle to 2 % in 5.83 tau = 0.42 T. Steps: a unit's speed
+is the steady one where it does not speed up, and a speed-up stops 1 % under the steady peak
+speed, while the steady cycle sampled at dt = T / 200 loses only ~(2 pi / 200)^2 / 24 x the speed's
+curvature of its peak, so no step may exceed the steady cycle's largest (over every alignment of the
+samples to it, ``measure.steady_step``) beyond float32 round-off.
 """
 import jax
 import jax.numpy as jnp
@@ -18,7 +19,7 @@ from cpgjax.errors import InputError
 from cpgjax.network import gaits, measure
 from cpgjax.network import units as un
 
-STEP_TOL = 1e-3  # see the module docstring
+STEP_TOL = 1e-4  # float32 and steady_step's spectral interpolation of the cycle (~1e-5 of a step)
 PATTERN_TOL = np.radians(2.0)  # the target; the lock itself is exact (coupling vanishes on the pattern)
 
 
@@ -34,8 +35,8 @@ def locked(pair):
     return network.run(p, network.init(p, theta=[0.0, np.pi - 1.0]), 800, pair.period / 200)
 
 
-def _steady_steps(pair, locked):
-    return measure.max_steps(pair.params, locked[1].q[-200:])
+def _steady_steps(pair, factor=1.0):
+    return measure.steady_step(pair.params, pair.period / 200, factor * np.asarray(pair.params.omega))
 
 
 def test_step_is_pure_jit_vmap_and_grad(pair):
@@ -96,7 +97,7 @@ def test_gait_change_through_the_half_cycle_saddle(pair, locked):
     _, tr = network.run(p2, s, 600, pair.period / 200)
     err = measure.pattern_error(tr.theta, p2.biases)
     assert measure.settle_time(tr.t, err, np.radians(5.0)) - tr.t[0] <= 2 * pair.period
-    assert np.all(measure.max_steps(p, tr.q) <= measure.max_steps(p, tr0.q[-200:]) * (1 + STEP_TOL))
+    assert np.all(measure.max_steps(p, tr.q) <= _steady_steps(pair) * (1 + STEP_TOL))
 
 
 @pytest.mark.parametrize("factor", [0.5, 2.0])
@@ -111,8 +112,8 @@ def test_frequency_change_settles_within_a_period(pair, locked, factor):
     err = np.abs(rate / (factor * np.asarray(p.omega)) - 1).max(axis=1)
     # 5.83 tau = 0.42 T to 2 % (critically damped), plus half the rate window.
     assert measure.settle_time(tr.t[k:-k], err, 0.02) - tr.t[0] <= 0.42 * T + k * dt + dt
-    steady = _steady_steps(pair, locked)
-    assert np.all(measure.max_steps(p, tr.q) <= max(1.0, factor) * steady * (1 + STEP_TOL))
+    steady = np.maximum(_steady_steps(pair), _steady_steps(pair, factor=factor))
+    assert np.all(measure.max_steps(p, tr.q) <= steady * (1 + STEP_TOL))
     assert measure.pattern_error(tr.theta, p.biases).max() < PATTERN_TOL  # both units change together
 
 
@@ -169,7 +170,7 @@ def test_phase_reset_shifts_the_pattern_without_a_jump(pair, locked):
     shift = gaits.wrap(tr.theta[-1] - free.theta[-1])
     assert np.allclose(shift, np.pi / 2, atol=PATTERN_TOL)
     assert measure.pattern_error(tr.theta, p.biases).max() < PATTERN_TOL  # the whole pattern moved together
-    assert np.all(measure.max_steps(p, tr.q) <= _steady_steps(pair, locked) * (1 + STEP_TOL))
+    assert np.all(measure.max_steps(p, tr.q) <= _steady_steps(pair) * (1 + STEP_TOL))
 
 
 def test_a_held_limb_waits_and_resumes_without_a_jump(pair, locked):
@@ -189,7 +190,7 @@ def test_a_held_limb_waits_and_resumes_without_a_jump(pair, locked):
     qs = np.array(qs)
     size = float(network.feedback.sizes(p, s)[0])
     held = qs[1:release, :2]
-    steady = _steady_steps(pair, locked)
+    steady = _steady_steps(pair)
     # Waits beside the hand: hold puts the command 0.05 size from it, the step after moves it one step at most.
     assert np.linalg.norm(held - hand[:2], axis=1).max() <= 0.05 * size + steady[0] * (1 + STEP_TOL)
     after = measure.distance_to_own(p, qs[release:])[:, 0]

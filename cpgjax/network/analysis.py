@@ -106,18 +106,25 @@ def sweep(net, starts, **kw) -> basin.SweepResult:
     return basin.sweep(view(net), starts, field=dyn.steady_field, params=net.params, backend="reference", **kw)
 
 
+def start_offsets(n: int) -> np.ndarray:
+    """[n] rad off a pattern, unit 0 on it: a golden-ratio sequence over +-0.8 pi, so no symmetric state
+    (a splay, a half-cycle swap: saddles of the coupling) is where a run starts."""
+    off = (np.mod(np.arange(n) * 0.6180339887 + 0.5, 1.0) - 0.5) * 1.6 * np.pi
+    return off - off[0]
+
+
 def check(net, periods: float = 6.0, dt_frac: float = 1 / 200) -> dict:
-    """JSON-able figures of a network: units, pattern, and a run from phases a quarter cycle off the
-    pattern (unit i started i/4 cycle late): lock time, steady pattern error, each unit's shape error
-    against its own cycle, its largest step against its steady cycle's."""
+    """JSON-able figures of a network: units, pattern, and a run from phases off the pattern
+    (:func:`start_offsets`): lock time, steady pattern error, each unit's shape error against its own
+    cycle, its largest step against its steady cycle's (over every alignment, ``measure.steady_step``)."""
     p = net.params
     T = net.period
     dt = T * dt_frac
-    theta0 = np.asarray(p.biases[0], np.float64) - 0.5 * np.pi * np.arange(net.n)
+    theta0 = np.asarray(p.biases[0], np.float64) + start_offsets(net.n)
     last, tr = run(p, build.init(p, theta0), int(round(periods / dt_frac)), dt)
     err = measure.pattern_error(tr.theta, p.biases)
     tail = tr.t >= tr.t[-1] - T
-    steady_steps = measure.max_steps(p, tr.q[tail])
+    steady_steps = measure.steady_step(p, dt)
     return {
         "units": [{"name": nm, "dim": int(d), "base": m.base_name, "period_s": float(2 * np.pi / float(u.natural))}
                   for nm, d, m, u in zip(net.names, net.dims, net.models, p.units)],
@@ -125,7 +132,7 @@ def check(net, periods: float = 6.0, dt_frac: float = 1 / 200) -> dict:
         "biases_deg": np.degrees(np.asarray(p.biases, np.float64)).round(6).tolist(),
         "weights": np.asarray(p.weights, np.float64).tolist(),
         "lock": {
-            "start": "unit i a quarter cycle times i off the pattern",
+            "start_offsets_deg": np.degrees(start_offsets(net.n)).tolist(),
             "time_periods": measure.settle_time(tr.t, err, LOCK_TOL) / T,
             "steady_error_deg": float(np.degrees(err[tail].max())) if net.n > 1 else 0.0,
             "locked": bool(err[tail].max() <= LOCK_TOL),

@@ -31,6 +31,8 @@ import numpy as np
 
 from cpgjax.network import units as un
 
+MARGIN = 0.01  # speed-ups stop this fraction under the steady cycle's peak speed (see coupled_field)
+
 
 class Entrain(NamedTuple):
     """How the network follows an external periodic signal (see :mod:`cpgjax.network.feedback`)."""
@@ -153,7 +155,11 @@ def coupled_field(params: NetParams, x, omega, bias, extra=None, paid=None):
     nat = natural(params)
     ratio = omega / nat
     lo = params.slowest * ratio
-    hi = ratio * jnp.stack([un.speed_cap(u, g) for u, g in zip(params.units, gs)])
+    cap = jnp.stack([un.speed_cap(u, g) for u, g in zip(params.units, gs)])
+    # The steady speed is always allowed where it is under the peak (cap >= 1: the cycle itself is untouched);
+    # a speed-up stops MARGIN under the peak, so a step at the limit stays under the steady cycle's largest
+    # step as sampled (a step averages the speed near the peak: lower than it by ~(w dt)^2 / 24 x its curvature).
+    hi = ratio * jnp.maximum(jnp.minimum(cap, 1.0), (1.0 - MARGIN) * cap)
     clip = lambda r: jnp.minimum(jnp.maximum(r / nat, lo), hi)  # noqa: E731 - the cap wins over the floor
     if paid is None:
         s = clip(rate)

@@ -28,6 +28,7 @@ and a release resumes from there: no jump.
 """
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -98,3 +99,21 @@ def sizes(params: NetParams, state: NetState):
         pts = u.cycle * u.cpg.scale
         out.append(a * jnp.linalg.norm(jnp.max(pts, 0) - jnp.min(pts, 0)))
     return out
+
+
+def hand_rollout(params: NetParams, state: NetState, hand, grip, dt, threshold: float = 0.05):
+    """A servo loop with a hand, n steps: each step measures the joints (the command where the limb follows,
+    ``hand`` [n, sum D] where ``grip`` [n, sum D] holds it), applies :func:`hold`, then steps. An ideal servo
+    (the measurement is the last command); returns (final state, Trace of the commands, n + 1 rows)."""
+    hand = jnp.asarray(hand, jnp.float32)
+    grip = jnp.asarray(grip, bool)
+
+    def body(s, inputs):
+        h, g = inputs
+        measured = jnp.where(g, h, dyn.output(params, s))
+        s1 = dyn.step(params, hold(params, s, measured, threshold), dt)
+        return s1, dyn.observe(params, s1)
+
+    last, rows = jax.lax.scan(body, state, (hand, grip))
+    first = dyn.observe(params, state)
+    return last, dyn.Trace(*(jnp.concatenate([a[None], b]) for a, b in zip(first, rows)))

@@ -2,7 +2,9 @@
 
 - :func:`pattern_error`: the largest |theta_j - theta_i - phi_ij| over pairs, per sample;
 - :func:`settle_time`: when an error enters a tolerance for good;
-- :func:`max_steps`: each unit's largest output step (Euclidean, demo units);
+- :func:`max_steps`: each unit's largest output step (Euclidean, demo units), and
+  :func:`steady_step`: the largest step its steady cycle takes at that dt, over every alignment of
+  the samples to the cycle (a sampled steady run sees a step near the peak only at its own alignment);
 - :func:`shape_error`: each unit's orbital nRMSE against its own learned cycle (at its amplitude
   and offset): what the coupling does to the shape, apart from the fit's own error;
 - :func:`phase_rate`: each unit's phase velocity (rad/s), by central differences of the unwrapped phase.
@@ -43,6 +45,23 @@ def max_steps(params, q) -> np.ndarray:
     """[N] each unit's largest step |q(t + dt) - q(t)| (demo units) over a trace q [T, sum D]."""
     q = np.asarray(q, np.float64)
     return np.array([np.linalg.norm(np.diff(q[:, a:b], axis=0), axis=1).max() for a, b in dyn.bounds(params)])
+
+
+def steady_step(params, dt: float, omega=None, amplitude=None, fine: int = 8192) -> np.ndarray:
+    """[N] the largest |q(t + dt) - q(t)| on each unit's steady cycle (at frequency ``omega`` [N], default the
+    target), over ``fine`` alignments: the learned cycle's samples interpolated spectrally (a smooth periodic
+    curve), chords over the phase window omega dt."""
+    w = np.asarray(params.omega if omega is None else omega, np.float64) * np.ones(len(params.units))
+    out = []
+    for u, ref, wi in zip(params.units, own_cycles(params, amplitude), w):
+        spec = np.fft.rfft(ref, axis=0)
+        m = len(ref)
+        phase = 2 * np.pi * np.arange(fine) / fine
+        k = np.arange(spec.shape[0])
+        weight = np.where((k == 0) | ((m % 2 == 0) & (k == m // 2)), 1.0, 2.0)[:, None] / m
+        at = lambda ph: np.real(np.exp(1j * np.outer(ph, k)) @ (spec * weight))  # noqa: E731
+        out.append(np.linalg.norm(at(phase + wi * dt) - at(phase), axis=1).max())
+    return np.array(out)
 
 
 def own_cycles(params, amplitude=None, offset=None) -> list[np.ndarray]:

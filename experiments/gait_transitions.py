@@ -1,0 +1,24 @@
+"""Four Laikago leg CPGs coupled as a quadruped: every gait preset locked, walk -> trot -> bound, frequency and
+amplitude changes, measured against the network targets (docs/networks.md).
+
+    python experiments/gait_transitions.py [--out DIR] [--data laikago_walk.npy] [--quick]
+"""
+import argparse
+
+from cpgjax.network import scenarios
+
+
+def get_config(quick: bool = False, data: str | None = None):
+    cfg = scenarios.gait_config(data=data)
+    if quick:  # a shrunken run for smoke tests
+        cfg = scenarios.quick(cfg)
+    return cfg
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--out", default="out/gaits")
+    ap.add_argument("--data", default=None, help="laikago_walk.npy (default: ../shared/data/mocap beside the repo)")
+    ap.add_argument("--quick", action="store_true")
+    a = ap.parse_args()
+    print(scenarios.format_gaits(scenarios.gait_transitions(get_config(a.quick, a.data), a.out)))
