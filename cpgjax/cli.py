@@ -20,6 +20,7 @@ COMMAND_MODULES = (
     "cpgjax.hardware.cli",
     "cpgjax.imitation.cli",
     "cpgjax.bench.cli",
+    "cpgjax.network.cli",
 )
 
 

@@ -6,8 +6,9 @@ import sys
 
 import numpy as np
 
-from cpgjax import demonstration, files, fit, oscillators, report
+from cpgjax import demonstration, files, fit, network, oscillators, report
 from cpgjax import model as model_io
+from cpgjax.network import io as network_io
 from cpgjax.cli_args import MAX_CHECK_GRID, PLOT_SUFFIXES, add_base_option, dump_json, open_model, positive, seed_arg
 from cpgjax.errors import InputError
 from cpgjax.simulate import simulate
@@ -75,13 +76,28 @@ def load_x0(path: str, dim: int) -> np.ndarray:
     return x0.astype(np.float32)
 
 
+def open_network(args):
+    """The network file ``args.model`` names, or None where it is a model file (``--base``: every unit's oscillator)."""
+    n = network_io.units_in(args.model) if os.path.isfile(args.model) else None
+    if n is None:
+        return None
+    return network.load(args.model, base_files=None if args.base_file is None else [args.base_file] * n)
+
+
 def cmd_simulate(args) -> int:
     files.check_output(args.out, "trajectory", inputs=(args.model, args.x0, args.base_file), suffixes=(".npy",))
     duration = positive("--duration")(args.duration)
     dt = positive("--dt")(args.dt)
-    m = open_model(args)
-    x0 = load_x0(args.x0, m.dim)
-    traj = simulate(m, x0, duration, dt, args.method)
+    net = open_network(args)
+    if net is not None:
+        if args.method != "rk4":
+            raise InputError(f"--method {args.method}: a network steps with RK4 only (its filters and phases with its units); drop --method")
+        x0 = load_x0(args.x0, sum(net.dims))
+        traj = network.simulate(net, x0, duration, dt)
+    else:
+        m = open_model(args)
+        x0 = load_x0(args.x0, m.dim)
+        traj = simulate(m, x0, duration, dt, args.method)
     files.save_npy(args.out, traj)
     print(f"simulated {traj.shape[0]} start(s) for {traj.shape[1] - 1} steps of {dt:g} s ({args.method}); saved {args.out} {traj.shape}")
     return 0
@@ -92,6 +108,9 @@ def cmd_check(args) -> int:
         files.check_output(args.plot, "plot", inputs=(args.model, args.base_file), suffixes=PLOT_SUFFIXES)
     if not 4 <= args.grid <= MAX_CHECK_GRID:
         raise InputError(f"--grid must be 4 .. {MAX_CHECK_GRID} for the report; sweep larger grids with `cpgjax basin --grid N`")
+    net = open_network(args)
+    if net is not None:
+        return _check_network(args, net)
     m = open_model(args)
     rep = report.check(m, grid=args.grid, seed=args.seed)
     if args.plot:
@@ -104,6 +123,24 @@ def cmd_check(args) -> int:
         print(report.format_text(rep))
         if args.plot:
             print(f"saved {args.plot}")
+    return 0
+
+
+def _check_network(args, net) -> int:
+    if args.plot:
+        raise InputError("--plot draws a single model; for a network's joints and phases run "
+                         "experiments/gait_transitions.py, or check each unit's model")
+    rep = network.check(net)
+    if args.json:
+        print(dump_json(rep))
+        return 0
+    lock = rep["lock"]
+    print(f"network of {len(rep['units'])} units, period {rep['period_s']:.4f} s: "
+          f"{'locked' if lock['locked'] else 'NOT locked'} in {lock['time_periods']:.2f} periods from a quarter cycle off, "
+          f"steady phase error {lock['steady_error_deg']:.2f} deg")
+    for u, e, r in zip(rep["units"], rep["shape_nrmse"], rep["largest_step_ratio"]):
+        print(f"  {u['name']}: {u['dim']}-D {u['base']} unit, shape nRMSE {e:.2%} of its own cycle, "
+              f"largest step {r:.2f} x its steady cycle's")
     return 0
 
 
@@ -137,9 +174,10 @@ def register(sub) -> None:
     p.add_argument("--steps", type=int, default=3000, help="training steps (default 3000)")
     p.set_defaults(func=cmd_fit)
 
-    p = sub.add_parser("simulate", help="roll a CPG out from initial states")
-    p.add_argument("model", help="model file from `cpgjax fit`")
-    p.add_argument("--x0", required=True, help=".npy of shape [B, D]: initial states in the demo's units")
+    p = sub.add_parser("simulate", help="roll a CPG (or a network of them) out from initial states")
+    p.add_argument("model", help="model file from `cpgjax fit`, or a network from `cpgjax couple`")
+    p.add_argument("--x0", required=True, help=".npy of shape [B, D]: initial states in the demo's units "
+                                                "(a network: every unit's joints, in the order of its models)")
     p.add_argument("--duration", required=True, help="seconds to simulate")
     p.add_argument("--dt", required=True, help="integration step in seconds (period/200 is plenty)")
     p.add_argument("--method", choices=("rk4", "euler"), default="rk4", help="rk4 (default) or euler (seed eq. 8)")
@@ -147,8 +185,9 @@ def register(sub) -> None:
     add_base_option(p)
     p.set_defaults(func=cmd_simulate)
 
-    p = sub.add_parser("check", help="limit-cycle report: orbital error, period, basin, recovery, Floquet")
-    p.add_argument("model")
+    p = sub.add_parser("check", help="limit-cycle report: orbital error, period, basin, recovery, Floquet "
+                                     "(a network: each unit, the phase lock and its error)")
+    p.add_argument("model", help="model file from `cpgjax fit`, or a network from `cpgjax couple`")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.add_argument("--plot", help="also draw the field, cycles, margins and tracks to this PNG")
     p.add_argument("--grid", type=int, default=48, help="basin grid per side for 2-D models (default 48)")

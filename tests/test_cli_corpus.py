@@ -366,6 +366,9 @@ def test_every_command_over_bad_inputs(corpus, capsys, tmp_path):
         ["mentor", "--out", corpus / "m.avi"], ["mentor", "--out", tmp_path / "nowhere" / "m.mp4"],
         ["mentor", "--out", corpus / "m.mp4", "--path", junk], ["mentor", "--out", corpus / "m.mp4", "--period", "-1"],
         ["demo", "--out", corpus / "good.npz"],
+        ["couple", missing, good, *out], ["couple", junk, good, *out], ["couple", folder, good, *out],
+        ["couple", good, good, "--gait", "trot", *out], ["couple", good, good, "--out", good],
+        ["couple", good, good, "--biases", junk, *out],
     ]
     before = snapshot(corpus)
     for argv in cases:

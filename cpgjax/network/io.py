@@ -51,6 +51,22 @@ def save(path: str, net: Network) -> None:
         np.savez(f, **arrays)
 
 
+def units_in(path: str) -> int | None:
+    """How many units the network file at ``path`` has, or None where it is not a network file (a model, say).
+    Reads only the archive's metadata; a malformed network is reported by :func:`load`."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if "meta.json" not in z.files:
+                return None
+            meta = json.loads(bytes(z["meta.json"]).decode())
+    except Exception:  # noqa: BLE001 - not an archive we can read: not a network; the model reader says why
+        return None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        return None
+    names = meta.get("names")
+    return len(names) if isinstance(names, list) else 0
+
+
 def _bad(path, what):
     return InputError(f"network file {path!r} {what}; rebuild it with `cpgjax couple`")
 
