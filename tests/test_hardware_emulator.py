@@ -29,6 +29,21 @@ def ask_dxl(port, data, timeout=2.0):
     return None
 
 
+def read_answers(port, n, timeout=1.0):
+    """Up to ``n`` packets from the port, within ``timeout``."""
+    r, got, end = dxl.PacketReader(), [], time.monotonic() + timeout
+    while time.monotonic() < end and len(got) < n:
+        got += r.feed(port.read(256))
+        time.sleep(0.001)
+    return got
+
+
+def positions(port, ids):
+    """The present positions a Sync Read of ``ids`` answers."""
+    port.write(dxl.present_positions(ids))
+    return dxl.sync_read_values(read_answers(port, len(ids)), ids, 4)
+
+
 def test_maestro_emulator_commands_split_bytes_and_errors():
     with emulator.MaestroEmulator(crc=True) as dev, serial.Serial(dev.port, timeout=0) as port:
         pkt = ms.with_crc(ms.set_multiple_targets(3, [6000, 7000]))
@@ -107,3 +122,61 @@ def test_disconnect_makes_host_io_fail():
                 port.write(ms.set_target(0, 6000))
                 time.sleep(0.01)
         port.close()
+
+
+# ---------------------------------------------------------------- Sync Read, a hand on a servo, spoiled reads
+
+
+def test_emulator_answers_a_sync_read_one_status_packet_per_id_in_the_order_asked():
+    with emulator.DynamixelEmulator(ids=(1, 2, 3), max_counts_per_s=None) as dev, serial.Serial(dev.port, timeout=0) as port:
+        port.write(dxl.torque([1, 2, 3], True) + dxl.goal_positions([1, 2, 3], [1000, 2000, 3000]))
+        time.sleep(0.02)
+        port.write(dxl.present_positions([3, 1]))
+        got = read_answers(port, 2)
+        assert [p.id for p in got] == [3, 1] and dxl.sync_read_values(got, [3, 1], 4) == [3000, 1000]
+        # an ID that is not on the bus does not answer; the others still do
+        port.write(dxl.present_positions([9, 2]))
+        assert [p.id for p in read_answers(port, 2, timeout=0.2)] == [2]
+        assert dev.sync_reads == 2
+
+
+def test_emulator_present_position_follows_the_goal_at_its_speed():
+    with emulator.DynamixelEmulator(ids=(1,), max_counts_per_s=2000.0) as dev, serial.Serial(dev.port, timeout=0) as port:
+        port.write(dxl.torque([1], True) + dxl.goal_positions([1], [1000]))  # 1048 counts away: 0.52 s
+        time.sleep(0.1)
+        (mid,) = positions(port, [1])
+        assert 1000 < mid < 2048, mid
+        time.sleep(0.7)
+        assert positions(port, [1]) == [1000] and dev.state()["present"] == {1: 1000}
+
+
+def test_a_held_servo_ignores_its_goals_and_reports_where_it_is_held():
+    with emulator.DynamixelEmulator(ids=(1, 2), max_counts_per_s=None) as dev, serial.Serial(dev.port, timeout=0) as port:
+        port.write(dxl.torque((1, 2), True) + dxl.goal_positions((1, 2), [1500, 1500]))
+        time.sleep(0.02)
+        dev.hold(1)  # where it is
+        port.write(dxl.goal_positions((1, 2), [2500, 2500]))
+        time.sleep(0.02)
+        assert positions(port, (1, 2)) == [1500, 2500]
+        dev.hold(2, 1800)
+        assert positions(port, (1, 2)) == [1500, 1800] and dev.state()["held"] == {1: 1500.0, 2: 1800.0}
+        assert dev.state()["goal"] == {1: 2500, 2: 2500}  # the goals were taken; only the hand keeps the servos back
+        dev.let_go(1)
+        dev.let_go(2)
+        assert positions(port, (1, 2)) == [2500, 2500] and dev.state()["held"] == {1: None, 2: None}
+
+
+def test_spoiled_reads_are_garbled_or_lost_then_answered_again():
+    with emulator.DynamixelEmulator(ids=(1, 2), max_counts_per_s=None) as dev, serial.Serial(dev.port, timeout=0) as port:
+        dev.spoil_reads(1, "crc", after=1)
+        assert positions(port, (1, 2)) == [2048, 2048]
+        port.write(dxl.present_positions((1, 2)))
+        got = read_answers(port, 2)
+        assert isinstance(got[0], dxl.BadPacket) and got[0].reason == "crc" and got[1].id == 2
+        assert positions(port, (1, 2)) == [2048, 2048]
+        dev.spoil_reads(1, "silent")
+        port.write(dxl.present_positions((1, 2)))
+        assert read_answers(port, 2, timeout=0.2) == []
+        assert positions(port, (1, 2)) == [2048, 2048] and dev.spoiled == 2 and dev.sync_reads == 5
+        with pytest.raises(ValueError):
+            dev.spoil_reads(1, "noise")

@@ -12,7 +12,10 @@ counted and reported the way the device reports them. Faults on demand:
   device's own timers keep running, so its serial timeout / Bus Watchdog
   still fires;
 - ``MaestroEmulator.raise_error(bits)``: a device error, as the Maestro
-  raises it (latched, and every servo sent home).
+  raises it (latched, and every servo sent home);
+- ``DynamixelEmulator.hold(id)`` / ``let_go(id)``: a hand holds a servo where
+  it is (goals do not move it; Present Position says where it is held), then
+  lets go; ``spoil_reads(n)``: the next n Sync Read answers garbled or lost.
 
 ``MaestroEmulator`` models a Mini (or Micro) Maestro: targets, speed limits,
 the error register (cleared by Get Errors; any error sends servos to home =
@@ -27,7 +30,8 @@ The pieces: ``emulator_pty`` (the pty thread), ``emulator_maestro``,
 ``emulator_dynamixel`` (the devices), ``emulator_line`` (the half-duplex line
 model); this module re-exports them and is the command line:
 ``python -m cpgjax.hardware.emulator maestro|dynamixel`` prints the port path
-and, on exit, its final state.
+and, on exit, its final state. A DYNAMIXEL bus also takes lines on stdin:
+``hold ID [COUNTS]``, ``let-go ID``, ``spoil N [crc|silent]``.
 """
 from __future__ import annotations
 
@@ -64,9 +68,33 @@ def main(argv=None) -> int:
     signal.signal(signal.SIGTERM, lambda *a: done.set())
     with dev:
         print(dev.port, flush=True)
+        if args.kind == "dynamixel":
+            threading.Thread(target=_stdin_faults, args=(dev,), daemon=True).start()
         done.wait()
         print(json.dumps(dev.state()), file=sys.stderr)
     return 0
+
+
+def _stdin_faults(dev: DynamixelEmulator) -> None:
+    """``hold ID [COUNTS]``, ``let-go ID``, ``spoil N [crc|silent]`` from stdin, one a line, acknowledged on stderr."""
+    for line in sys.stdin:
+        word, *rest = line.split() or [""]
+        try:
+            if word == "hold" and 1 <= len(rest) <= 2:
+                dev.hold(int(rest[0]), float(rest[1]) if len(rest) == 2 else None)
+            elif word == "let-go" and len(rest) == 1:
+                dev.let_go(int(rest[0]))
+            elif word == "spoil" and 1 <= len(rest) <= 2:
+                dev.spoil_reads(int(rest[0]), *rest[1:])
+            else:
+                raise ValueError("use: hold ID [COUNTS] | let-go ID | spoil N [crc|silent]")
+        except KeyError:
+            print(f"? {line.strip()!r}: no servo with that ID on this bus", file=sys.stderr, flush=True)
+            continue
+        except ValueError as e:
+            print(f"? {line.strip()!r}: {e}", file=sys.stderr, flush=True)
+            continue
+        print(f"ok: {line.strip()}", file=sys.stderr, flush=True)
 
 
 if __name__ == "__main__":

@@ -2,7 +2,14 @@
 access rules, the EEPROM lock while torque is on, Status Return Level,
 position limits, Sync Write/Read, and the Bus Watchdog; with ``baud`` also
 the half-duplex line's timing (``emulator_line``). Bytes are decoded with the
-host's own ``dynamixel.PacketReader``."""
+host's own ``dynamixel.PacketReader``.
+
+Present Position follows Goal Position at ``max_counts_per_s`` (at once if
+None) while torque is on, and is brought up to date before each read is
+answered. ``hold(id)`` is a hand on the limb: the servo stays where it is (or
+at the position given) whatever its goal, and Present Position says so,
+until ``let_go(id)``. ``spoil_reads(n)`` garbles (or, ``how="silent"``,
+drops) the answers to the next n Sync Reads."""
 from __future__ import annotations
 
 import struct
@@ -48,6 +55,7 @@ class XServo:
         self.put(116, 4, position)
         self.put(132, 4, position)
         self.present = float(position)
+        self.held: float | None = None  # a hand holds the limb here: goals do not move it
         self.last_comm = time.monotonic()
         self.watchdog_fired_at: float | None = None
 
@@ -105,15 +113,17 @@ class XServo:
     def alert(self) -> int:
         return dxl.ALERT if self.t[70] else 0
 
-    def advance(self, now: float, dt: float, max_counts_per_s: float):
+    def advance(self, now: float, dt: float, max_counts_per_s: float | None):
         wd = self.get(98, 1)
         if self.torque and 0 < wd <= 127 and now - self.last_comm > wd * dxl.WATCHDOG_UNIT_S:
             self.put(98, 1, 0xFF)  # -1: Bus Watchdog error
             self.put(116, 4, int(round(self.present)))  # stop where it is
             self.watchdog_fired_at = now
-        if self.torque:
+        if self.held is not None:
+            self.present = self.held
+        elif self.torque:
             goal = self.get(116, 4, True)
-            step = max_counts_per_s * dt
+            step = float("inf") if max_counts_per_s is None else max_counts_per_s * dt
             p = self.present
             self.present = min(goal, p + step) if goal > p else max(goal, p - step)
         self.put(132, 4, int(round(self.present)))
@@ -125,7 +135,7 @@ class DynamixelEmulator(PtyDevice):
     carry them, and host bytes during an answer are a collision (``collisions``,
     and "collision" in ``bad_packets``); ``line`` records who was on the wire when."""
 
-    def __init__(self, ids=(1, 2), *, positions=None, max_counts_per_s: float = 20000.0, baud: float | None = None,
+    def __init__(self, ids=(1, 2), *, positions=None, max_counts_per_s: float | None = 20000.0, baud: float | None = None,
                  return_delay: float = 500e-6):
         super().__init__()
         self.wire = HalfDuplexLine(baud, return_delay)
@@ -139,7 +149,33 @@ class DynamixelEmulator(PtyDevice):
         self.writes: list[tuple[int, int, bytes]] = []  # (id, address, data) of every write applied, in order
         self.sync_write_times: list[float] = []  # time.monotonic() each Goal Position Sync Write was read
         self.instruction_log: list[tuple[float, int, int]] = []  # (time read, instruction, ID) of each valid instruction
+        self.sync_reads = 0  # Sync Read instructions answered (or spoiled)
+        self.spoiled = 0  # of them, answers garbled or dropped (``spoil_reads``)
+        self._spoil = [0, 0, "crc"]  # Sync Reads still to answer well, then to spoil, and how
         self._last = time.monotonic()
+
+    # faults on demand ---------------------------------------------------
+    def hold(self, dxl_id: int, position: float | None = None) -> None:
+        """A hand holds servo ``dxl_id`` at ``position`` (counts; default where it is): goals no longer move it."""
+        with self.lock:
+            s = self.servos[dxl_id]
+            self.timers(time.monotonic())
+            s.held = s.present if position is None else float(position)
+            s.present = s.held
+
+    def let_go(self, dxl_id: int) -> None:
+        """The hand lets go: the servo follows its goal again."""
+        with self.lock:
+            self.timers(time.monotonic())
+            self.servos[dxl_id].held = None
+
+    def spoil_reads(self, n: int, how: str = "crc", after: int = 0) -> None:
+        """After ``after`` more Sync Reads answered well, spoil the answers to the next ``n``: "crc" breaks the
+        first servo's CRC (the others answer well), "silent" drops them all (no servo answers)."""
+        if how not in ("crc", "silent"):
+            raise ValueError(f"spoil_reads how={how!r}: use 'crc' or 'silent'")
+        with self.lock:
+            self._spoil = [int(after), int(n), how]
 
     @property
     def baud(self) -> float | None:
@@ -218,15 +254,36 @@ class DynamixelEmulator(PtyDevice):
         return b""
 
     def _sync_read(self, p: dxl.Packet, now: float) -> bytes:
+        """One status packet per listed ID that is on the bus, in the order listed (the line model gives
+        each its own return delay after the one before)."""
+        if p.id != dxl.BROADCAST or len(p.params) < 5:
+            self.bad_packets.append("instruction")
+            return b""
+        self.timers(now)  # Present Position as of this read
         addr, size = struct.unpack_from("<HH", p.params)
-        out = bytearray()
+        answers = []
         for i in p.params[4:]:
             s = self.servos.get(i)
             if s is not None:
                 s.last_comm = now
                 err, data = s.read(addr, size)
-                out += self._reply(s, dxl.SYNC_READ, err, data)
-        return bytes(out)
+                answers.append(self._reply(s, dxl.SYNC_READ, err, data))
+        self.sync_reads += 1
+        return self._spoiled(answers)
+
+    def _spoiled(self, answers: list) -> bytes:
+        """The answers to one Sync Read, as ``spoil_reads`` has them."""
+        after, n, how = self._spoil
+        if after > 0 or n <= 0 or not answers:
+            self._spoil[0] = max(0, after - 1)
+            return b"".join(answers)
+        self._spoil[1] -= 1
+        self.spoiled += 1
+        if how == "silent":
+            return b""
+        first = bytearray(answers[0])
+        first[-1] ^= 0xFF
+        return bytes(first) + b"".join(answers[1:])
 
     def _addressed(self, p: dxl.Packet, now: float) -> bytes:
         """Ping, Read, Write (or an unknown instruction) to one ID or to all (broadcast)."""
@@ -260,8 +317,8 @@ class DynamixelEmulator(PtyDevice):
         return bytes(out)
 
     def timers(self, now):
-        dt = now - self._last
-        self._last = now
+        dt = max(0.0, now - self._last)  # a caller's ``now`` may predate another thread's call (``hold``)
+        self._last = max(self._last, now)
         for s in self.servos.values():
             s.advance(now, dt, self.max_counts_per_s)
 
@@ -276,5 +333,8 @@ class DynamixelEmulator(PtyDevice):
                     "goal": {i: s.get(116, 4, True) for i, s in self.servos.items()},
                     "watchdog": {i: s.get(98, 1, True) for i, s in self.servos.items()},
                     "watchdog_fired": {i: s.watchdog_fired_at is not None for i, s in self.servos.items()},
+                    "present": {i: s.get(132, 4, True) for i, s in self.servos.items()},
+                    "held": {i: s.held for i, s in self.servos.items()},
                     "instructions": self.instructions, "sync_writes": self.sync_writes,
+                    "sync_reads": self.sync_reads, "spoiled": self.spoiled,
                     "bad_packets": list(self.bad_packets), "collisions": self.collisions}

@@ -1,7 +1,9 @@
 """The half-duplex line of a DYNAMIXEL bus, in time: who is on the wire when.
 
 The host's bytes take 10 bits each at ``baud`` (queued behind its earlier
-bytes); a servo answers ``return_delay`` after the instruction ends, and its
+bytes); a servo answers ``return_delay`` after the instruction ends (or, when
+several answer one instruction, as to a Sync Read, after the answer before
+its own ends), and its
 status packet reaches the host only when its last byte would have (so the
 host sees the line free exactly when it is). Host bytes on the line while a
 servo is answering are a *collision*: counted (``collisions``), the
@@ -47,9 +49,8 @@ class HalfDuplexLine:
                     self._garbled = False
                     lost()
                     continue
-                reply = respond(p)
-                if reply:
-                    answer_end = self._answer(reply, max(b1 + self.return_delay, answer_end), byte_s, pending)
+                for reply in _status_packets(respond(p)):
+                    answer_end = self._answer(reply, max(b1, answer_end) + self.return_delay, byte_s, pending)
 
     def _collide(self, b0: float, b1: float) -> None:
         """A host byte on the line over [b0, b1]: any answer it overlaps is garbled (the host gets a CRC failure)."""
@@ -73,3 +74,13 @@ class HalfDuplexLine:
         self._answers.append([t, end, entry, False])
         self.line.append(("servo", t, end, reply[:8].hex()))
         return end
+
+
+def _status_packets(data: bytes) -> list[bytes]:
+    """The status packets one answer is made of (each servo's is its own on the line), by their length fields."""
+    out = []
+    while len(data) >= 7:
+        n = 7 + (data[5] | data[6] << 8)
+        out.append(data[:n])
+        data = data[n:]
+    return out + ([data] if data else [])
