@@ -12,6 +12,11 @@ A ``Bus`` is a NamedTuple of pure functions over a ``Calibration``:
   ``check(request, reply) -> str | None`` turns the answer into a fault;
 - ``release() -> [bytes]``: Maestro target 0 (no pulses), DYNAMIXEL torque off;
 - ``collector()``: a fresh incremental decoder of replies;
+- ``sense() -> Request`` and ``sensed(replies) -> outputs`` (DYNAMIXEL only,
+  else None): the Sync Read of Present Position that ``--feedback`` sends
+  every tick, and its answers (one status packet per ID) as counts, or
+  ``dynamixel.BadReply``. A Maestro reports only the target it sends, never
+  where its servo is, so it has none;
 - ``half_duplex``: the replies share the host's line (DYNAMIXEL TTL/RS-485),
   so nothing may be written while one is due (``streamer.py`` waits for it);
   a Maestro answers on its own TX line.
@@ -31,7 +36,8 @@ from cpgjax.hardware.calibration import Calibration
 
 class Request(NamedTuple):
     data: bytes
-    reply: int | None  # Maestro: reply length in bytes; DYNAMIXEL: ID whose status packet answers; None: no answer
+    reply: int | tuple | None  # Maestro: reply length in bytes; DYNAMIXEL: ID whose status packet answers (a Sync
+    # Read: the IDs, one status packet each, in this order); None: no answer
     what: str  # for messages: what this asks
 
 
@@ -48,6 +54,8 @@ class Bus(NamedTuple):
     release: Callable  # () -> list of bytes
     collector: Callable  # () -> object with feed(bytes) -> list of replies
     half_duplex: bool = False  # replies share the line the host writes on
+    sense: Callable | None = None  # () -> Request of the servos' present positions (None: the bus cannot)
+    sensed: Callable | None = None  # (replies) -> present outputs [N] (counts); raises dynamixel.BadReply
 
 
 class _FixedCollector:
@@ -80,6 +88,19 @@ class _DxlCollector:
             if isinstance(p, dxl.BadPacket) or p.id == dxl_id:
                 return self.packets.pop(i)
         return None
+
+    def take_all(self, ids):
+        """The answers to a Sync Read of ``ids`` once as many packets as IDs are in (bad ones count), else None."""
+        n = len(ids)
+        if len(self.packets) < n:
+            return None
+        out, self.packets = self.packets[:n], self.packets[n:]
+        return out
+
+    def clear(self) -> list:
+        """Drop (and return) what came so far, a packet half in included: nothing is due before a new request."""
+        out, self.packets, self.reader = self.packets, [], dxl.PacketReader()
+        return out
 
 
 def maestro(cal: Calibration) -> Bus:
@@ -134,6 +155,13 @@ def _status_ok(p, dxl_id, what):
 
 # The DYNAMIXEL health read: one read covers Hardware Error Status (70) .. Bus Watchdog (98).
 DXL_HEALTH = (dxl.HARDWARE_ERROR_STATUS[0], dxl.BUS_WATCHDOG[0] - dxl.HARDWARE_ERROR_STATUS[0] + 1)
+
+
+def sense_reply_bytes(cal: Calibration) -> int:
+    """Bytes of the answers to ``sense()`` on the line: one Present Position status packet per servo (0 on a Maestro)."""
+    if cal.kind == "maestro":
+        return 0
+    return sum(len(dxl.status(s.channel, 0, bytes(dxl.PRESENT_POSITION[1]))) for s in cal.servos)
 
 
 def poll_reply_bytes(cal: Calibration, req: Request) -> int:
@@ -204,7 +232,13 @@ def dynamixel(cal: Calibration) -> Bus:
             pk.append(dxl.bus_watchdog(ids, 0))
         return pk
 
-    return Bus("dynamixel", targets, start, poll, check, release, _DxlCollector, half_duplex=True)
+    def sense():
+        return Request(dxl.present_positions(ids), tuple(ids), "present-position read")
+
+    def sensed(replies):
+        return np.array(dxl.sync_read_values(replies, ids, dxl.PRESENT_POSITION[1]), np.float64)
+
+    return Bus("dynamixel", targets, start, poll, check, release, _DxlCollector, half_duplex=True, sense=sense, sensed=sensed)
 
 
 def make(cal: Calibration) -> Bus:

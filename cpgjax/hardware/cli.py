@@ -4,6 +4,11 @@
     cpgjax calibrate --device maestro:/dev/ttyACM0 --channel 3      (jog one servo from stdin)
     cpgjax stream MODEL --device maestro:/dev/ttyACM0 --calibration servos.toml
                   [--rate HZ] [--duration S] [--speed X] [--amplitude X] [--dry-run] [--base FILE.py]
+                  [--feedback [--feedback-threshold F]]
+
+``--feedback`` (DYNAMIXEL only) reads the servos' present positions every tick
+and lets a limb held away from its command hold the CPG there
+(``stream_feedback``).
 
 ``--base FILE.py`` opens a model fitted on a user's oscillator (checked against
 the source hash the model stores; see ``cpgjax trust-base``).
@@ -15,9 +20,9 @@ exit status is 0 when ``--duration`` (wall time) ran out, 130/143 after
 SIGINT/SIGTERM, 1 after a fault. Bad input, output paths included, is refused
 in one line (exit 2) before any port is opened: a --rate above
 ``streamer.MAX_RATE`` or above what the line's baud carries
-(``streamer.check_rate``), a --log or --telemetry that cannot be written, a
-``--backend numpy`` for a base with no NumPy step, a jog channel the
-controller lacks.
+(``streamer.check_rate``, with --feedback's read counted), a --log or
+--telemetry that cannot be written, a ``--backend numpy`` for a base with no
+NumPy step, --feedback on a Maestro, a jog channel the controller lacks.
 """
 from __future__ import annotations
 
@@ -113,6 +118,12 @@ def register(subparsers) -> None:
     s.add_argument("--dry-run", action="store_true", help="run the same pipeline into a null sink (no port is opened)")
     s.add_argument("--log", help="write every packet sent as '<seconds> <hex>' lines to this file")
     s.add_argument("--telemetry", help="write the telemetry summary (JSON) to this file")
+    s.add_argument("--feedback", action="store_true",
+                   help="DYNAMIXEL: read the servos' present positions every tick; a joint held away from its command "
+                        "holds the CPG where it is, and it resumes from there when let go")
+    s.add_argument("--feedback-threshold", type=_positive("--feedback-threshold"), default=None, metavar="F",
+                   help="with --feedback: how far off its command (a fraction of the joint's calibrated range, "
+                        "default 0.05) a joint must be for the CPG to take the measured state")
     add_base_option(s)
     s.set_defaults(func=_stream)
 
@@ -263,6 +274,11 @@ def _check_stream_outputs(args) -> None:
 
 def _stream_inputs(args, kind: str, baud: int):
     """The model, the calibration and the StreamConfig, each refused in one line before any port."""
+    if args.feedback_threshold is not None and not args.feedback:
+        raise InputError("--feedback-threshold needs --feedback")
+    threshold = 0.05 if args.feedback_threshold is None else args.feedback_threshold
+    if args.feedback:
+        streamer.check_feedback(kind, threshold)
     model = open_model(args, "model")
     if args.backend == "numpy" and not hstep.numpy_supported(model.params):
         hstep.numpy_step(model.params, 1.0 / args.rate, args.method)  # refuses in one line, before any port
@@ -275,9 +291,10 @@ def _stream_inputs(args, kind: str, baud: int):
     if not 0 <= args.realtime <= 99:
         raise InputError("--realtime must be 0 (off) or a SCHED_FIFO priority 1..99")
     cfg = streamer.StreamConfig(rate=args.rate, duration=args.duration, speed=args.speed, amplitude=args.amplitude,
-                                tau=args.tau, method=args.method, backend=args.backend, realtime=args.realtime)
+                                tau=args.tau, method=args.method, backend=args.backend, realtime=args.realtime,
+                                feedback=args.feedback, feedback_threshold=threshold)
     # The dry run rehearses the real one: the same line limit applies.
-    streamer.check_rate(cal, args.rate, baud, cfg.poll_period)
+    streamer.check_rate(cal, args.rate, baud, cfg.poll_period, cfg.feedback)
     return model, cal, cfg
 
 

@@ -38,3 +38,5 @@ class StreamConfig(NamedTuple):
     max_ramp: float = 10.0  # s of wall time: the rest ramp gives up after this
     warmup_ticks: int = 0  # ticks whose telemetry is not recorded (caches, first writes)
     realtime: int = 0  # SCHED_FIFO priority for the loop (1..99; 0 = normal scheduling)
+    feedback: bool = False  # read the servos' present positions every tick and close the loop (DYNAMIXEL; ``stream_feedback``)
+    feedback_threshold: float = 0.05  # |measured - commanded| over this fraction of a joint's calibrated range: the CPG takes the measured state

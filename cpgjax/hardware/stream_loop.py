@@ -5,7 +5,8 @@ host CPG step), ``start`` (the handshake), ``prepare`` (CPG start point,
 filters, health polling), ``play`` under ``stream_realtime.loop_conditions`` (the ticks, then
 the rest ramp; a fault ramps on its own), ``finish`` (exit status, release,
 telemetry). Each ``tick`` is: ``wake`` at the deadline, ``check_health``,
-``steer`` (or begin the ramp), ``desired`` joint values, ``send``, then
+``steer`` (or begin the ramp), ``desired`` joint values, ``send`` (with
+``--feedback``, then the present-position read: ``stream_feedback``), then
 ``record`` and ``motion_done`` / ``ramp_done``.
 """
 from __future__ import annotations
@@ -21,7 +22,8 @@ from cpgjax.hardware import bus as buses
 from cpgjax.hardware import calibration as calib
 from cpgjax.hardware import step as hstep
 from cpgjax.hardware.stream_config import CATCHUP_BUDGET_S, LINE_POLL_S, WARN_AFTER_S, StreamConfig
-from cpgjax.hardware.stream_link import check_rate, poll_slots
+from cpgjax.hardware.stream_feedback import Feedback
+from cpgjax.hardware.stream_link import check_feedback, check_rate, poll_slots
 from cpgjax.hardware.stream_port import Fault, PortDead, is_dry, pump, release, write
 from cpgjax.hardware.stream_start import Stopped, handshake
 from cpgjax.hardware.stream_stop import Stop, at_rest, ramp_to_rest, signal_code, sleep_until, slew, target_packet
@@ -40,6 +42,8 @@ class Stream:
     def __init__(self, model, cal: calib.Calibration, port, cfg: StreamConfig, stop: Stop, stepper=None,
                  clock=time.perf_counter):
         check_rate(cal, cfg.rate)
+        if cfg.feedback:
+            check_feedback(cal.kind, cfg.feedback_threshold)
         self.t = calib.table(cal)
         calib.check_model(cal, model.dim)
         self.bus = buses.make(cal)
@@ -53,7 +57,7 @@ class Stream:
         self.omega0 = np.float32(model.params.omega)
         self.scale0 = np.asarray(model.params.scale, np.float32)
         self.alpha = 1.0 - math.exp(-self.T / cfg.tau) if cfg.tau > 0 else 1.0
-        self.n = Counters(backend, cfg.rate)
+        self.n = Counters(backend, cfg.rate, cfg.feedback)
         self.ramp_at = None  # time.monotonic() of the first ramp packet
         self.q_cmd = self.t.rest.copy()
         self.reason, self.code, self.rested, self.released = None, 1, False, False
@@ -99,6 +103,10 @@ class Stream:
         self.outstanding = None  # (request, deadline) of the health query in flight
         self.poll_every = poll_slots(cfg.rate, cfg.poll_period) if not is_dry(self.port) else 0
         self.next_poll = 0  # tick slot of the next health query
+        self.read_skipped = 0  # slots the last tick's feedback read held the line through (``read_held``)
+        # the present-position read of every tick (none in a dry run: nothing would answer)
+        self.feedback = (Feedback(self.bus, self.cal, self.t, cfg, getattr(self.port, "baudrate", None))
+                         if cfg.feedback and not is_dry(self.port) else None)
         self.half_duplex = self.bus.half_duplex
         self.n_run = None if cfg.duration is None else int(round(cfg.duration * cfg.rate))  # tick slots of wall time
         self.tol = cfg.rest_tolerance * np.abs(self.t.j_span)
@@ -173,6 +181,8 @@ class Stream:
 
     def send_poll(self) -> None:
         req = self.bus.poll(self.n.polls)
+        if self.feedback is not None:
+            self.collector.clear()  # a read's answers that came past its deadline are not this query's
         write(self.port, req.data)
         self.n.polls += 1
         self.next_poll = self.k + self.poll_every
@@ -240,21 +250,24 @@ class Stream:
             now, missed = self.check_health(now, deadline, missed)
         # Command time since the last packet's slot: the slew bound's time step.
         # (Negative lateness: a stop request woke this tick before its slot.)
-        dt_cmd = self.T * (1 + missed) if late >= 0 else self.T + late
+        dt_cmd = self.T * (1 + missed + self.read_skipped) if late >= 0 else self.T + late
         if not self.ramping:
             self.steer(now, control)
-        w0, w1 = self.send(self.desired(missed), dt_cmd)
+        w0, w1, read_s = self.send(self.desired(missed), dt_cmd)
+        held = 0
         if not self.ramping:
+            held = self.read_held(w1 - deadline, missed) if read_s else 0
             # The next tick's state is computed now, off the deadline's critical path.
             c_us, _ = self.advance(1, self.n.ticks + 1)
             if self.n.ticks >= self.cfg.warmup_ticks:
-                self.n.record(late, c_us, w0, w1, now)
+                self.n.record(late, c_us, w0, w1, now, read_s)
         if on_tick is not None:
             on_tick(self.k, self.q_cmd)
         self.n.ticks += 1
         if cut:
             self.t0 += late  # woken before its slot by a stop request: the ramp's slots count from now
-        self.k += 1
+        self.k += 1 + held
+        self.read_skipped = held
         return self.ramp_done(now) if self.ramping else self.motion_done(now, warn)
 
     def requested(self) -> bool:
@@ -293,6 +306,14 @@ class Stream:
                 raise Fault(f"serial timeout: no answer to {what} within {self.cal.reply_timeout:g} s")
         return now, missed
 
+    def read_held(self, since_deadline: float, missed: int) -> int:
+        """Tick slots a feedback read's answers held the line through (``line_skips``: skipped
+        after this tick, the CPG still runs them)."""
+        held = max(0, int(since_deadline // self.T) - missed)
+        self.n.line_skips += held
+        self.catch_up(held)
+        return held
+
     def line_waited(self, now: float, deadline: float, missed: int):
         """Count a wait for the half-duplex line and the slots it outlasted; returns (now, missed)."""
         self.n.line_waits += 1
@@ -326,27 +347,35 @@ class Stream:
         """The joint values this tick aims at: the CPG's (after catching up on missed slots) or rest."""
         if self.ramping:
             return self.t.rest
-        if missed:
-            # The skipped slots still pass for the CPG (wall-clock time), up to the compute cap.
-            _, done = self.advance(missed, self.n.ticks, CATCHUP_BUDGET_S)
-            self.n.lag_steps += missed - done
+        self.catch_up(missed)
         return self.q[self.t.joint].astype(np.float64)
 
+    def catch_up(self, missed: int) -> None:
+        """Skipped slots still pass for the CPG (wall-clock time), up to the compute cap."""
+        if missed:
+            _, done = self.advance(missed, self.n.ticks, CATCHUP_BUDGET_S)
+            self.n.lag_steps += missed - done
+
     def send(self, desired, dt_cmd: float):
-        """Clamp, slew-limit and write the targets (and a due health query); returns the write's (start, end)."""
+        """Clamp, slew-limit and write the targets, then while moving the feedback read (the CPG state
+        it gives replaces ``q``) and a due health query; returns the writes' (start, end) and the read's seconds."""
         t = self.t
         self.q_cmd = slew(self.q_cmd, calib.clamp(t, desired), t.max_speed * dt_cmd)
         pkt = target_packet(self.bus, self.cal, t, self.q_cmd)
         w0 = self.clock()
         write(self.port, pkt)
-        if self.poll_every and not self.ramping and self.outstanding is None and self.k >= self.next_poll:
+        self.n.packets += 1
+        self.n.nbytes += len(pkt)
+        read_s, line_ok = 0.0, True
+        if self.feedback is not None and not self.ramping:
+            self.q, read_s = self.feedback.tick(self.port, self.collector, self.clock, self.q, self.q_cmd, self.n, w0)
+            line_ok = self.feedback.ok  # after a failed read the health query waits for the next tick
+        if self.poll_every and not self.ramping and self.outstanding is None and self.k >= self.next_poll and line_ok:
             self.send_poll()
         w1 = self.clock()
         if self.ramping and self.ramp_at is None:
             self.ramp_at = time.monotonic()
-        self.n.packets += 1
-        self.n.nbytes += len(pkt)
-        return w0, w1
+        return w0, w1, read_s
 
     def ramp_done(self, now: float) -> bool:
         if at_rest(self.t, self.q_cmd, self.tol):

@@ -4,8 +4,11 @@ runs, ``Telemetry`` when asked), and the run's ``Result``.
 Telemetry per tick: lateness (wake time - deadline), CPG compute, write time;
 per run: achieved rate, overrun fraction, CPG lag, motion and ramp wall time,
 stop latency (request to first ramp packet), health queries and answers, line
-waits and skips (and each wait's length). ``summary()`` is strict JSON:
-undefined values (percentiles of no samples) are None.
+waits and skips (and each wait's length); with ``--feedback`` the
+present-position reads answered and failed, the ticks whose CPG state became
+the measured one, the largest deviation seen and each read's time.
+``summary()`` is strict JSON: undefined values (percentiles of no samples)
+are None.
 """
 from __future__ import annotations
 
@@ -41,8 +44,14 @@ class Telemetry(NamedTuple):
     polls: int = 0  # health queries sent
     replies: int = 0  # health answers received and checked
     line_waits: int = 0  # ticks whose target waited for a health reply on the half-duplex line (sent once it was in)
-    line_skips: int = 0  # tick slots with no target because a health reply held the line through them
+    line_skips: int = 0  # tick slots with no target because a health reply (or a feedback read) held the line through them
     line_wait_us: np.ndarray | None = None  # per waiting tick: its deadline (or wake-up) to the reply being in
+    feedback: bool = False  # the stream read the servos' present positions every tick
+    feedback_reads: int = 0  # reads answered whole: one good status packet per servo
+    feedback_failed: int = 0  # reads timed out or corrupt (those ticks went on with the CPG's own state)
+    feedback_held_ticks: int = 0  # ticks whose CPG state became the measured one (a joint over the threshold)
+    feedback_max_deviation: float | None = None  # largest |measured - commanded| seen, a fraction of its joint's range
+    read_us: np.ndarray | None = None  # per recorded tick with a read: the read's write to its answers (or deadline)
 
     @property
     def slots(self) -> int:
@@ -91,6 +100,10 @@ class Telemetry(NamedTuple):
             "write_us": pcts(self.write_us), "work_us": pcts(self.work_us),
             "polls": self.polls, "replies": self.replies, "line_waits": self.line_waits, "line_skips": self.line_skips,
             "line_wait_us": pcts(self.line_wait_us if self.line_wait_us is not None else np.zeros(0)),
+            "feedback": self.feedback, "feedback_reads": self.feedback_reads, "feedback_failed": self.feedback_failed,
+            "feedback_held_ticks": self.feedback_held_ticks,
+            "feedback_max_deviation": None if self.feedback_max_deviation is None else round(self.feedback_max_deviation, 6),
+            "read_us": pcts(self.read_us if self.read_us is not None else np.zeros(0)),
         }
 
 
@@ -106,10 +119,13 @@ class Result(NamedTuple):
 class Counters:
     """The running counts and sample buffers of one stream (``telemetry()`` reads them out)."""
 
-    def __init__(self, backend: str, rate: float):
-        self.backend, self.rate = backend, float(rate)
+    def __init__(self, backend: str, rate: float, feedback: bool = False):
+        self.backend, self.rate, self.feedback = backend, float(rate), bool(feedback)
         self.T = 1.0 / rate
         self.lat, self.comp, self.wr, self.work, self.waits = array("d"), array("d"), array("d"), array("d"), array("d")
+        self.reads = array("d")
+        self.fb_ok = self.fb_failed = self.fb_held = 0
+        self.fb_max_dev: float | None = None
         self.ticks = self.overruns = self.packets = self.nbytes = 0
         self.polls = self.replies = self.line_waits = self.line_skips = 0
         self.motion_ticks = 0
@@ -117,12 +133,15 @@ class Counters:
         self.motion_s = self.ramp_s = 0.0
         self.realtime = False  # the loop ran under SCHED_FIFO
 
-    def record(self, late: float, compute_us: float, w0: float, w1: float, woke: float) -> None:
-        """One motion tick's samples: lateness, CPG compute, write time, wake-to-last-write."""
+    def record(self, late: float, compute_us: float, w0: float, w1: float, woke: float, read_s: float = 0.0) -> None:
+        """One motion tick's samples: lateness, CPG compute, write time (less the feedback read's
+        ``read_s`` between its writes), wake-to-last-write, and the read's time if it had one."""
         self.lat.append(late * 1e6)
         self.comp.append(compute_us)
-        self.wr.append((w1 - w0) * 1e6)
+        self.wr.append((w1 - w0 - read_s) * 1e6)
         self.work.append((w1 - woke) * 1e6)
+        if read_s:
+            self.reads.append(read_s * 1e6)
 
     def telemetry(self, stop_latency_s: float | None, samples: bool = True) -> Telemetry:
         """The counts so far. ``samples=False``: no views of the sample arrays (a view would stop
@@ -131,4 +150,6 @@ class Counters:
         return Telemetry(self.ticks, self.overruns, self.packets, self.nbytes, *arrays, self.backend,
                          self.realtime, self.rate, self.motion_ticks, self.motion_s, self.ramp_s,
                          self.lag_steps * self.T, stop_latency_s, self.polls, self.replies,
-                         self.line_waits, self.line_skips, np.frombuffer(self.waits) if samples else np.zeros(0))
+                         self.line_waits, self.line_skips, np.frombuffer(self.waits) if samples else np.zeros(0),
+                         self.feedback, self.fb_ok, self.fb_failed, self.fb_held, self.fb_max_dev,
+                         np.frombuffer(self.reads) if samples else np.zeros(0))

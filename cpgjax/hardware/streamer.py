@@ -29,6 +29,12 @@ timing errors do not accumulate), then
    comes before the first ramp packet and before the release, so no packet
    ever goes out while a servo is answering.
 
+With ``feedback`` (DYNAMIXEL, ``--feedback``) each moving tick also reads the
+servos' present positions after its targets, waits for the answers, and if a
+joint is held over ``feedback_threshold`` of its range away from its command,
+the CPG steps on from the measured state instead of its own
+(``stream_feedback``); the rate check counts the read.
+
 ``duration`` is wall time: the stream stops at the first tick at or after
 t0 + duration, however many ticks ran. Rates above ``MAX_RATE`` are refused
 (``check_rate``, which the CLI also runs against the serial line's baud: the
@@ -49,9 +55,10 @@ device-side timeout (Maestro serial timeout, DYNAMIXEL Bus Watchdog) is then
 what stops the servos.
 
 The pieces, each its own module: ``stream_config`` (``StreamConfig`` and
-the loop's tunings), ``stream_link`` (line times, ``check_rate``),
-``stream_port`` (port errors, ``DryPort``), ``stream_start`` (the
-handshake), ``stream_stop`` (``Stop``, the sleeps, the fault ramp),
+the loop's tunings), ``stream_link`` (line times, ``check_rate``,
+``check_feedback``), ``stream_port`` (port errors, ``DryPort``),
+``stream_start`` (the handshake), ``stream_feedback`` (``Feedback``, the
+read of every tick), ``stream_stop`` (``Stop``, the sleeps, the fault ramp),
 ``stream_loop`` (the run's steps), ``stream_realtime`` (what the loop runs
 under: no GC, SCHED_FIFO) and ``stream_telemetry`` (``Telemetry``,
 ``Result``); this module re-exports their public names.
@@ -65,8 +72,10 @@ from cpgjax.errors import InputError
 from cpgjax.hardware import calibration as calib
 from cpgjax.hardware.stream_config import (CATCHUP_BUDGET_S, DEGRADED_LAG, DEGRADED_SKIPPED, LINE_POLL_S, MAX_RATE,
                                            STOP_CHECK_S, WARN_AFTER_S, StreamConfig)
-from cpgjax.hardware.stream_link import (BITS_PER_BYTE, DXL_RETURN_DELAY_S, MAX_HELD_FRACTION, LineTimes, check_rate,
-                                         held_ticks, line_times, link_limit, poll_slots)
+from cpgjax.hardware.stream_feedback import FEEDBACK_MIN_FAILS, FEEDBACK_SLACK_S, Feedback
+from cpgjax.hardware.stream_link import (BITS_PER_BYTE, DXL_RETURN_DELAY_S, FEEDBACK_LINE_SHARE, MAX_HELD_FRACTION, LineTimes,
+                                         check_feedback, check_rate, held_ticks, line_times, link_limit, poll_slots,
+                                         tick_line_s)
 from cpgjax.hardware.stream_loop import Stream, start_point
 from cpgjax.hardware.stream_port import PORT_ERRORS, DryPort, Fault, PortDead
 from cpgjax.hardware.stream_realtime import loop_conditions
@@ -79,6 +88,7 @@ __all__ = [
     "check_rate", "link_limit", "line_times", "LineTimes", "poll_slots", "held_ticks", "handshake", "transact",
     "sleep_until", "start_point", "MAX_RATE", "STOP_CHECK_S", "CATCHUP_BUDGET_S", "DEGRADED_SKIPPED", "DEGRADED_LAG",
     "WARN_AFTER_S", "LINE_POLL_S", "DXL_RETURN_DELAY_S", "BITS_PER_BYTE", "MAX_HELD_FRACTION",
+    "check_feedback", "tick_line_s", "Feedback", "FEEDBACK_LINE_SHARE", "FEEDBACK_SLACK_S", "FEEDBACK_MIN_FAILS",
 ]
 
 
