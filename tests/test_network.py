@@ -150,7 +150,8 @@ def test_entrainment_locks_frequency_and_phase(pair, locked, ratio):
     T_e, dt = 2 * np.pi / w_e, pair.period / 200
     n = int(12 * T_e / dt)
     t = locked[0].t + dt * (np.arange(n) + 0.5)
-    _, tr = network.run(p, locked[0], n, dt, signal=np.cos(w_e * t))
+    start = network.listen(p, locked[0], np.cos(w_e * float(locked[0].t)))
+    _, tr = network.run(p, start, n, dt, signal=np.cos(w_e * t))
     err = np.abs(measure.signal_error(tr.theta, w_e * tr.t, np.asarray(p.entrain.lead))).max(axis=1)
     # Every estimator rate is in units of w: the lock takes the same number of periods at any frequency.
     assert measure.settle_time(tr.t, err, np.radians(5.0)) - tr.t[0] <= 10 * T_e
@@ -255,3 +256,17 @@ def test_gait_matrices():
         gaits.biases(np.array([[0, 1.0], [1.0, 0]]), 2)
     with pytest.raises(InputError, match="is for 4 units"):
         gaits.preset("trot", 2)
+
+
+def test_nearest_point_phase_units_lock_too(small_model_2d):
+    """The phase of a unit whose f1 angle backtracks is its nearest cycle point's: exact on the cycle as well."""
+    net = network.couple([small_model_2d] * 2, "antiphase", phase="nearest")
+    u = net.params.units[0]
+    assert u.angle.shape == (0,)
+    m = u.cycle.shape[0]
+    th = np.asarray(jax.vmap(lambda x: un.phase(u, x))(u.cycle), np.float64)
+    assert np.abs(gaits.wrap(th - 2 * np.pi * np.arange(m) / m)).max() < 1e-4
+    p = net.params
+    _, tr = network.run(p, network.init(p, theta=[0.0, np.pi - 1.0]), 800, net.period / 200)
+    assert measure.pattern_error(tr.theta[-200:], p.biases).max() < PATTERN_TOL
+    assert measure.shape_error(p, tr.q[-200:]).max() < 0.005

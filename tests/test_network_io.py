@@ -111,3 +111,11 @@ def test_couple_command(small_model_2d, tmp_path, capsys):
         a = _parser().parse_args(argv)
         with pytest.raises(InputError, match=message):
             a.func(a)
+
+
+def test_phase_methods_survive_the_file(small_model_2d, tmp_path):
+    net = network.couple([small_model_2d] * 2, "antiphase", phase=["angle", "nearest"])
+    path = str(tmp_path / "mixed.npz")
+    network.save(path, net)
+    back = network.load(path)
+    assert [net_io.phase_method(u) for u in back.params.units] == ["angle", "nearest"]

@@ -5,7 +5,8 @@
     state, trace = network.run(net.params, state, 400, net.period / 200)  # trace.q, trace.theta
     params = network.with_gait(net.params, "trot")                         # moves there smoothly
     params = network.modulate(params, omega=2 * params.omega, amplitude=1.2)
-    params = network.entrain(params)                                       # then pass signal= to run/step
+    params = network.entrain(params)                                       # then pass signal= to run/step,
+    state = network.listen(params, state, first_sample)                    #   the estimator primed
     state = network.reset_phase(params, state, unit=0, theta=0.0)          # an event
     state = network.hold(params, state, measured)                          # a hand holds a limb
     report = network.switch_report(old_model, new_model)                   # safe to switch behaviour?
@@ -23,12 +24,13 @@ from cpgjax.network.behaviour import switch, switch_report
 from cpgjax.network.build import Network, couple, init, modulate, with_gait
 from cpgjax.network.dynamics import (Entrain, Filter, NetParams, NetState, Sense, Trace, coupled_field, output,
                                      phases, rollout, state_rate, steady_field, step)
-from cpgjax.network.feedback import entrain, held, hold, reset_phase, signal_phase
+from cpgjax.network.feedback import entrain, hand_rollout, held, hold, listen, reset_phase, signal_phase
 from cpgjax.network.gaits import LAGS, LEGS
 from cpgjax.network.io import load, save
 from cpgjax.network.units import Unit, make_unit
 
 __all__ = ["Network", "NetParams", "NetState", "Entrain", "Filter", "Sense", "Trace", "Unit", "couple", "init", "step",
            "rollout", "run", "output", "phases", "coupled_field", "state_rate", "steady_field", "with_gait", "modulate",
-           "entrain", "reset_phase", "hold", "held", "signal_phase", "switch", "switch_report", "simulate", "sweep",
-           "check", "locked_cycle", "start", "save", "load", "make_unit", "LAGS", "LEGS"]
+           "entrain", "listen", "reset_phase", "hold", "held", "hand_rollout", "signal_phase", "switch",
+           "switch_report", "simulate", "sweep", "check", "locked_cycle", "start", "save", "load", "make_unit", "LAGS",
+           "LEGS"]

@@ -70,11 +70,12 @@ def _vector(value, n, what, positive=True):
 
 
 def couple(models, gait=None, *, names=None, weight=None, omega=None, origin=None, tau=None, tau_gait=None,
-           slowest: float = 0.2, units=None) -> Network:
+           slowest: float = 0.2, units=None, phase="auto") -> Network:
     """A network of the fitted ``models`` (any dimensions), locked to ``gait`` (a preset's name, an N x N bias
     matrix in radians, or None: all in phase). ``weight`` (rad/s, scalar or N x N), ``omega`` (rad/s),
     ``origin`` (rad, each unit's phase 0 on its learned cycle), ``tau`` and ``tau_gait`` (s) override the
-    defaults above; ``units`` passes prebuilt :class:`~cpgjax.network.units.Unit` tables (same order)."""
+    defaults above; ``units`` passes prebuilt :class:`~cpgjax.network.units.Unit` tables (same order), else
+    they are built with ``phase`` ("auto", "angle" or "nearest", one for all or one per unit)."""
     models = tuple(models)
     n = len(models)
     if n < 1:
@@ -82,7 +83,11 @@ def couple(models, gait=None, *, names=None, weight=None, omega=None, origin=Non
     names = tuple(names) if names is not None else tuple(f"unit{i}" for i in range(n))
     if len(names) != n or len(set(names)) != n:
         raise InputError(f"give {n} distinct unit names, got {list(names)}")
-    units = tuple(units) if units is not None else tuple(un.make_unit(m, nm) for m, nm in zip(models, names))
+    methods = [phase] * n if isinstance(phase, str) else list(phase)
+    if len(methods) != n:
+        raise InputError(f"give one phase method or {n}, got {len(methods)}")
+    units = tuple(units) if units is not None else tuple(un.make_unit(m, nm, phase=ph)
+                                                         for m, nm, ph in zip(models, names, methods))
     nat = np.array([float(u.natural) for u in units])
     w = float(np.mean(nat))
     period = 2 * np.pi / w

@@ -149,8 +149,8 @@ def coupled_field(params: NetParams, x, omega, bias, extra=None, paid=None):
     ``extra(theta)`` adds phase rates [N] (rad/s) that depend on the phases (entrainment); ``paid`` [N]
     (rad/s) is a phase reset's rate, of which ``achieved`` is what the speed limits let through: every
     unit pays the same fraction of its rate (the least any can), so equal debts keep the pattern."""
-    gs, angles = zip(*(un.field_and_angle(u, xi) for u, xi in zip(params.units, split(params, x))))
-    theta = jnp.mod(jnp.stack([un.phase_of_angle(u, a) for u, a in zip(params.units, angles)]) - params.origin, 2 * jnp.pi)
+    gs, th = zip(*(un.field_and_phase(u, xi) for u, xi in zip(params.units, split(params, x))))
+    theta = jnp.mod(jnp.stack(th) - params.origin, 2 * jnp.pi)
     rate = omega + coupling(params.weights, bias, theta) + (0.0 if extra is None else extra(theta))
     nat = natural(params)
     ratio = omega / nat
@@ -196,7 +196,8 @@ def bias_rate(bias, target, tau_gait):
 def sense_rate(ent: Entrain, sense: Sense, signal):
     """The estimator (SOGI-FLL): v' = w (k e - q), q' = w v, dc' = k_dc w e, w' = -gamma w^2 k e q / (v^2 + q^2),
     e = signal - v - dc. A linear resonator tuned to w: a sinusoid at w drives v, q to A cos, A sin with no
-    ripple, so its phase atan2(q, v) is the signal's; the w update is the resonator's frequency-locking loop."""
+    ripple, so its phase atan2(q, v) is the signal's; the w update is the resonator's frequency-locking loop,
+    normalised by the fundamental's power so its rate is the same at any amplitude."""
     w = sense.omega
     e = signal - sense.v - sense.dc
     n2 = sense.v**2 + sense.q**2 + 1e-12

@@ -14,7 +14,11 @@ keeps under 5 deg. Every rate is in units of w, so locking takes the same number
 any frequency. With ``on`` every unit runs at the estimated w and unit i's phase is pulled to
 theta_F + lead_i at ``gain_i`` (rad/s); the coupling carries the others. Defaults: k = 0.7
 (the band passes the fundamental, a second harmonic at 0.32 x its amplitude), gamma = 0.2,
-k_dc = 0.3 (a signal's offset is tracked, not taken for phase), gain = 0.5 w.
+k_dc = 0.3 (a signal's offset is tracked, not taken for phase), gain = 0.25 w: a unit follows
+theta_F within ~1 / gain and passes its second-harmonic ripple (a harmonic-rich signal's) at
+gain / (2 w) = 1 / 8. When a signal starts, :func:`listen` primes the estimator with its first
+sample (its offset): an offset several times the signal's swing, learned from zero, would reach the
+resonator as a step and cost periods (a joint angle's offset is typically that large).
 
 Phase reset. :func:`reset_phase` books the phase a unit should jump by as a debt the unit pays at
 ``reset_rate`` (rad/s per rad) by running faster or slower, within its speed limits: the
@@ -36,11 +40,11 @@ from cpgjax.errors import InputError
 from cpgjax.network import dynamics as dyn
 from cpgjax.network.dynamics import NetParams, NetState
 
-GAIN = 0.5  # default phase pull, in units of the network's frequency
+GAIN = 0.25  # default phase pull, in units of the network's frequency (see above)
 
 
 def entrain(params: NetParams, gain=None, lead=0.0, on: bool = True) -> NetParams:
-    """Entrainment on (or off): ``gain`` rad/s per unit (default 0.5 w on every unit); unit i keeps
+    """Entrainment on (or off): ``gain`` rad/s per unit (default 0.25 w on every unit); unit i keeps
     ``lead`` + phi_0i ahead of the signal (scalar ``lead``: the pattern's unit 0 leads by it, the rest
     keep their biases to unit 0, so the pull and the coupling agree) or ``lead`` [N] as given."""
     n = len(params.units)
@@ -117,3 +121,12 @@ def hand_rollout(params: NetParams, state: NetState, hand, grip, dt, threshold: 
     last, rows = jax.lax.scan(body, state, (hand, grip))
     first = dyn.observe(params, state)
     return last, dyn.Trace(*(jnp.concatenate([a[None], b]) for a, b in zip(first, rows)))
+
+
+def listen(params: NetParams, state: NetState, first) -> NetState:
+    """The estimator emptied and primed for a signal whose first sample is ``first``: its offset taken from
+    that sample, its resonator at rest, its frequency the network's. Call it when a signal starts: an
+    offset the resonator had to learn from zero would reach it as a step and delay the lock by periods."""
+    w = jnp.mean(jnp.asarray(params.omega))
+    z = jnp.zeros_like(state.sense.v)
+    return state._replace(sense=dyn.Sense(v=z, q=z, dc=jnp.asarray(first, z.dtype), omega=w.astype(z.dtype)))

@@ -3,7 +3,7 @@
 File format (``.npz``, format version 1):
 
 - ``meta.json`` (uint8 bytes of UTF-8 JSON): ``format`` = "cpgjax-network", ``version`` = 1,
-  ``names`` (one per unit), ``dims``;
+  ``names`` (one per unit), ``dims``, ``phase`` (each unit's phase method, "angle" or "nearest");
 - ``unit<i>/...``: unit i's model file arrays (:func:`cpgjax.model.to_arrays` under that prefix);
 - ``network/<field>`` float32: ``weights`` [N, N], ``biases`` [N, N], ``omega`` [N], ``amplitude`` [N],
   ``offset`` [sum D], ``origin`` [N], ``tau``, ``tau_gait``, ``slowest``, ``reset_rate`` [];
@@ -39,7 +39,8 @@ ENTRAIN_SCALARS = ("on", "band", "gamma", "dc")
 def save(path: str, net: Network) -> None:
     """Write the network atomically."""
     p = net.params
-    meta = {"format": FORMAT, "version": VERSION, "names": list(net.names), "dims": list(net.dims)}
+    meta = {"format": FORMAT, "version": VERSION, "names": list(net.names), "dims": list(net.dims),
+            "phase": [phase_method(u) for u in p.units]}
     arrays = {"meta.json": np.frombuffer(files.strict_json(meta).encode(), np.uint8)}
     for i, m in enumerate(net.models):
         arrays.update(model_io.to_arrays(m, prefix=f"unit{i}/"))
@@ -65,6 +66,11 @@ def units_in(path: str) -> int | None:
         return None
     names = meta.get("names")
     return len(names) if isinstance(names, list) else 0
+
+
+def phase_method(unit) -> str:
+    """How a unit measures its phase: "angle" (f1's, through its table) or "nearest" (its cycle's nearest point)."""
+    return "angle" if unit.angle.shape[0] else "nearest"
 
 
 def _bad(path, what):
@@ -145,7 +151,10 @@ def load(path: str, base_files=None) -> Network:
     if ent["on"] not in (0.0, 1.0) or np.any(ent["gain"] < 0) or not (ent["band"] > 0 and ent["gamma"] >= 0 and ent["dc"] >= 0):
         raise _bad(path, "has out-of-range entrainment settings")
     f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
-    units = tuple(un.make_unit(m, nm) for m, nm in zip(models, names))
+    methods = meta.get("phase", ["auto"] * n)
+    if not isinstance(methods, list) or len(methods) != n or any(m not in ("angle", "nearest", "auto") for m in methods):
+        raise _bad(path, f"has malformed phase methods {methods!r}")
+    units = tuple(un.make_unit(m, nm, phase=ph) for m, nm, ph in zip(models, names, methods))
     params = NetParams(units=units, weights=f32(weights), biases=f32(biases), offset=f32(get("network/offset", (sum(dims),))),
                        **{k: f32(v) for k, v in vec.items()}, **{k: f32(v) for k, v in sc.items()},
                        entrain=Entrain(**{k: f32(v) for k, v in ent.items()}))

@@ -8,7 +8,6 @@ phase reset on an event, and a limb held by a hand and released. Both write thei
 """
 from __future__ import annotations
 
-import json
 import os
 import time
 from typing import NamedTuple

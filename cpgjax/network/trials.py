@@ -49,7 +49,8 @@ def entrain_run(net, state, ratio: float, kind: str, leg_fit, cfg) -> Trial:
     n = int(np.ceil(cfg.periods * 2 * np.pi / w_e / dt))
     mid = float(state.t) + dt * (np.arange(n) + 0.5)
     values, _ = _signal(kind, leg_fit, w_e, mid)
-    _, tr = analysis.run(p, state, n, dt, values)
+    first, _ = _signal(kind, leg_fit, w_e, np.array([float(state.t)]))
+    _, tr = analysis.run(p, feedback.listen(p, state, first[0]), n, dt, values)
     _, ref = _signal(kind, leg_fit, w_e, tr.t)
     err = np.abs(measure.signal_error(tr.theta, ref, np.asarray(p.entrain.lead))).max(axis=1)
     T_e = 2 * np.pi / w_e
