@@ -23,9 +23,11 @@ import serial
 
 from cpgjax import cli
 from cpgjax import model as mdl
+from cpgjax.hardware import bus as buses
 from cpgjax.hardware import calibration as calib
 from cpgjax.hardware import cli as hcli
 from cpgjax.hardware import demo, emulator, streamer
+from cpgjax.hardware.stream_telemetry import Counters
 from tests.test_hardware_emulator import positions
 
 BAUD = 57600
@@ -137,6 +139,33 @@ def test_feedback_flags_are_checked_before_any_port(files, monkeypatch, capsys):
     assert cli.main(base + ["--feedback", "--rate", "50", "--dry-run", "--duration", "0.1"]) == 0
     tel = json.loads(capsys.readouterr().out)
     assert tel["feedback"] is True and tel["feedback_reads"] == tel["feedback_failed"] == 0
+
+
+def test_the_cpg_takes_the_measured_state_only_past_the_threshold_off_its_commands():
+    """``Feedback.apply`` alone: three servos, two of them on joint 0 (one mirrored), joint range 2 wide."""
+    servos = "".join(f"""
+[[servo]]
+joint = {j}
+id = {i}
+joint_range = [-1.0, 1.0]
+position_range = [1024, 3072]
+sign = {sign}
+max_speed = 4.0
+""" for j, i, sign in ((0, 1, 1), (0, 2, -1), (1, 3, 1)))
+    cal = calib.parse(tomllib.loads('[controller]\nkind = "dynamixel"\n' + servos), "test")
+    t = calib.table(cal)
+    fb = streamer.Feedback(buses.make(cal), cal, t, streamer.StreamConfig(feedback=True, feedback_threshold=0.05), 1e6)
+    n = Counters("numpy", 50.0, True)
+    q = np.array([0.3, -0.2, 7.0], np.float32)  # a 3-joint CPG: joint 2 has no servo
+    before, now = np.array([0.20, 0.20, -0.10]), np.array([0.30, 0.30, -0.20])
+    # anywhere on the way from the last command to this one, or up to 0.1 (5% of 2) beyond it: following
+    for measured in ([0.20, 0.25, -0.10], [0.39, 0.11, -0.29], [0.25, 0.30, -0.15]):
+        assert fb.apply(q, before, now, np.array(measured), n) is q
+    assert n.fb_held == 0 and n.fb_max_dev == pytest.approx(0.045)
+    # one servo a little over 0.1 off: the CPG takes every measured joint, the two on joint 0 averaged
+    got = fb.apply(q, before, now, np.array([0.41, 0.35, -0.15]), n)
+    assert n.fb_held == 1 and n.fb_max_dev == pytest.approx(0.055)
+    assert got.dtype == np.float32 and got == pytest.approx([0.38, -0.15, 7.0]) and q[0] == np.float32(0.3)
 
 
 # ---------------------------------------------------------------- streams

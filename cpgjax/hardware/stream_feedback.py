@@ -8,15 +8,16 @@ meanwhile. The positions go back to joint units through the calibration
 
 - if any servo is over ``threshold`` times its joint's calibrated range
   (``joint_range``) off its command, the CPG state's joints all become the
-  measured ones, and the CPG steps on from where the limb is. "Off its
-  command" is the distance to the span between the last packet's command and
-  this one's: a servo on its way from the one to the other (the read comes
-  right after the new goal, or a late tick sent a longer step) is following,
-  not held. A limb a hand holds stays put, so each time the CPG has moved a
-  threshold away it is put back: it waits on its basin, pressing on the hand
-  by at most the threshold plus two slew-limited steps (the last packet's and
-  this one's). Let go, the limb springs to its command, that far at most, and
-  the CPG runs on from where it waited: no jump;
+  measured ones (two servos on one joint: their mean), and the CPG steps on
+  from where the limb is. "Off its command" is the distance to the span
+  between the last packet's command and this one's: a servo on its way from
+  the one to the other (the read comes right after the new goal, or a late
+  tick sent a longer step) is following, not held. A limb a hand holds stays
+  put, so each time the CPG has moved a threshold away it is put back: it
+  waits on its basin, pressing on the hand by at most the threshold plus two
+  slew-limited steps (the last packet's and this one's). Let go, the limb
+  springs to its command, that far at most, and the CPG runs on from where
+  it waited: no jump;
 - else the CPG steps on from its own state: the read only feeds the telemetry.
 
 A read whose answers are not all in by its deadline (their line time plus
@@ -57,6 +58,8 @@ class Feedback:
         self.ids = tuple(s.channel for s in cal.servos)
         self.span = np.abs(t.j_span)
         self.threshold = cfg.feedback_threshold * self.span
+        self.joints = np.unique(t.joint)  # the CPG joints servos play; two servos on one joint give their mean
+        self.per_joint = np.bincount(t.joint)[self.joints]
         # Without a known baud (a port that does not say), a read may take the whole tick.
         line = tick_line_s(line_times(cal, baud), True) if baud else 1.0 / cfg.rate
         self.wait_s = line + FEEDBACK_SLACK_S
@@ -110,7 +113,7 @@ class Feedback:
             return q
         n.fb_held += 1
         q = np.array(q, np.float32)  # the step's output may be a read-only view
-        q[self.t.joint] = measured
+        q[self.joints] = np.bincount(self.t.joint, weights=measured)[self.joints] / self.per_joint
         return q
 
     def _failed(self, reason: str, now: float, n) -> None:
