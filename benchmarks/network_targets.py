@@ -46,6 +46,11 @@ def rows(gait: dict, ent: dict) -> list[tuple[str, str, float, bool]]:
         ("held limb: largest step / steady cycle's", "<= 1", max(h["largest_step_ratio"] for h in held)),
         ("phase reset: largest step / steady cycle's", "<= 1", ent["reset"]["largest_step_ratio"]),
     ]
+    if "switch" in gait:
+        w = gait["switch"]
+        out += [("switch FR -> FL's stride: old cycle in the new basin (fraction)", "(report)", w["converged_fraction"]),
+                ("switch FR -> FL's stride: worst recovery in the sweep (periods)", "(report)", w["recovery_worst_periods"]),
+                ("switch, live: largest step / new steady cycle's", "(report)", w["live_largest_step_ratio"])]
     return [(t, th, v, _met(th, v)) for t, th, v in out]
 
 
@@ -60,9 +65,10 @@ def _met(threshold: str, value: float) -> bool:
 def table(per_seed: list[list[tuple]]) -> str:
     lines = ["| target | threshold | worst measured | met |", "|---|---|---|---|"]
     for k, (target, th, _, _) in enumerate(per_seed[0]):
-        worst = max(s[k][2] for s in per_seed)
+        vals = [s[k][2] for s in per_seed]
+        worst = min(vals) if "fraction" in target else max(vals)  # a converged fraction is worst at its least
         met = all(s[k][3] for s in per_seed)
-        shown = f"{worst:.3%}" if "%" in th and "size" not in target else f"{worst:.4g}"
+        shown = f"{worst:.4%}" if "%" in th and "size" not in target else f"{worst:.5f}" if "step" in target else f"{worst:.3g}"
         lines.append(f"| {target} | {th} | {shown} | {'yes' if met else 'NO'} |")
     return "\n".join(lines)
 

@@ -8,10 +8,11 @@ linear resonator in place of the Hopf cycle:
     v' = w (k e - q),  q' = w v,  dc' = k_dc w e,  w' = -gamma w^2 k e q / (v^2 + q^2),  e = F - v - dc
 
 Linear, so a sinusoid at w drives (v, q) to (A cos, A sin) with no ripple and its phase
-theta_F = atan2(q, v) is the signal's; a Hopf AFO's amplitude clamp turns the same forcing into a
-second-harmonic phase ripple of ~K / (4 w) rad that no gain fast enough to lock in 10 periods
-keeps under 5 deg. Every rate is in units of w, so locking takes the same number of periods at
-any frequency. With ``on`` every unit runs at the estimated w and unit i's phase is pulled to
+theta_F = atan2(q, v) is the signal's; a phase AFO (theta' = w - K F sin theta) turns the same
+forcing into a second-harmonic phase ripple of ~K / (4 w) rad, and holding that under 5 deg leaves a
+locking rate under a tenth of w, marginal for 10 periods. Every rate is in units of w, so locking
+takes the same number of periods at any frequency. With ``on`` every unit runs at the estimated w
+and unit i's phase is pulled to
 theta_F + lead_i at ``gain_i`` (rad/s); the coupling carries the others. Defaults: k = 0.7
 (the band passes the fundamental, a second harmonic at 0.32 x its amplitude), gamma = 0.2,
 k_dc = 0.3 (a signal's offset is tracked, not taken for phase), gain = 0.25 w: a unit follows

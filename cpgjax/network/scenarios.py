@@ -106,6 +106,30 @@ def _demo_error(net, q) -> list[float]:
     return [orbit.orbital_error(m, q[:, a:b])["orbital_nrmse"] for m, (a, b) in zip(net.models, dyn.bounds(net.params))]
 
 
+def _switching(net, state, T, cfg) -> dict:
+    """Behaviour switching in the same joint space: FR takes FL's stride. The report first (starts on FR's cycle
+    rolled out under FL's CPG), then the live switch where FR's cycle is farthest from FL's: its largest step
+    against the new cycle's, and when FR is within 1 % of the new cycle's size."""
+    from cpgjax import cycle as cyc
+    from cpgjax.network import behaviour
+
+    report = behaviour.switch_report(net.models[0], net.models[1])
+    p, spp = net.params, cfg.steps_per_period
+    old = measure.own_cycles(p)[0]
+    new = measure.own_cycles(p._replace(units=(un.make_unit(net.models[1]),) + p.units[1:]))[0]
+    gap = cyc.polyline_distance(old, new) / cyc.size(new)
+    theta = float(dyn.phases(p, state.x)[0] + p.origin[0])  # on the unit's own cycle table
+    wait = np.mod(2 * np.pi * np.argmax(gap) / len(gap) - theta, 2 * np.pi) / float(p.omega[0])
+    state, _ = _segment(p, state, wait / T, T, spp)
+    net2, s2 = behaviour.switch(net, state, 0, net.models[1], "fr<-fl")
+    _, tr = _segment(net2.params, s2, 2.0, T, spp)
+    d = measure.distance_to_own(net2.params, tr.q)[:, 0]
+    ref = measure.steady_step(net2.params, T / spp)[0]
+    return {**report, "live_start_distance": float(d[0]),
+            "live_on_new_cycle_periods": (measure.settle_time(tr.t, d, 0.01) - tr.t[0]) / T,
+            "live_largest_step_ratio": float(measure.max_steps(net2.params, tr.q)[0] / ref)}
+
+
 def gait_transitions(cfg: GaitConfig, out_dir: str) -> dict:
     """Fit the legs, lock every preset, run the sequence and the modulations; write gaits.png, gaits.json."""
     from cpgjax.network import plots
@@ -136,6 +160,7 @@ def gait_transitions(cfg: GaitConfig, out_dir: str) -> dict:
         "period_s": T, "fit_seconds": t_fit, "lock_from_start": lock, "sequence": list(cfg.sequence),
         "transitions": changes, "presets": presets,
         "modulation": _modulations(build.with_gait(p, cfg.sequence[-1]), s, T, cfg),
+        "switch": _switching(net._replace(params=build.with_gait(p, cfg.sequence[-1])), s, T, cfg),
     }
     summary["figure"] = plots.gait_figure(os.path.join(out_dir, "gaits.png"), net, traces, cfg.sequence, T)
     files.write_text(os.path.join(out_dir, "gaits.json"), files.strict_json(summary, indent=2))
@@ -154,6 +179,12 @@ def format_gaits(summary: dict) -> str:
     for k, r in summary["modulation"].items():
         figs = ", ".join(f"{n} {v:.3f}" for n, v in r.items())
         lines.append(f"  {k}: {figs}")
+    w = summary["switch"]
+    lines.append(f"  switch FR to FL's stride: {'safe' if w['safe'] else 'NOT safe'} ({w['converged_fraction']:.0%} of "
+                 f"{w['starts']} starts on the old cycle reach the new, worst in {w['recovery_worst_periods']:.2f} T); "
+                 f"live, from {w['live_start_distance']:.1%} of its size off: on the new cycle (1 %) in "
+                 f"{w['live_on_new_cycle_periods']:.2f} T, largest step "
+                 f"{w['live_largest_step_ratio']:.4f} x its steady")
     return "\n".join(lines)
 
 
