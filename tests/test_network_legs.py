@@ -140,3 +140,19 @@ def test_entrainment_experiment_quick(tmp_path):
     assert all(r["lock_periods"] <= 10 and r["steady_error_deg"] <= 5 for r in summary["entrainment"]["sine"])
     assert summary["held"][0]["resume_periods"] <= 0.2
     assert "locked" in scenarios.format_entrainment(summary)
+
+
+def test_a_van_der_pol_unit_has_a_time_uniform_phase_and_locks():
+    """Van der Pol's plane angle is not time-uniform (and turns clockwise): the table makes the phase so."""
+    demo = shapes.make_demo("bean", loops=4, noise=0.005, seed=1)
+    m = fit.fit(demo, 100.0, config=fit.default_config(base="vanderpol", width=16, steps=300)).model
+    net = network.couple([m, m], "antiphase")
+    u = net.params.units[0]
+    assert float(u.turn) == -1.0 and u.angle.shape[0] > 0
+    k = u.cycle.shape[0]
+    th = np.asarray([float(network.units.phase(u, x)) for x in np.asarray(u.cycle)[::16]])
+    assert np.abs(gaits.wrap(th - 2 * np.pi * np.arange(0, k, 16) / k)).max() < 1e-4
+    p = net.params
+    _, tr = network.run(p, network.init(p, theta=[0.0, 2.0]), 8 * SPP, net.period / SPP)
+    assert np.degrees(measure.pattern_error(tr.theta[-SPP:], p.biases).max()) < 2.0
+    assert measure.shape_error(p, tr.q[-SPP:]).max() < 0.005
