@@ -29,6 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from cpgjax import solvers
 from cpgjax.network import units as un
 
 MARGIN = 0.01  # speed-ups stop this fraction under the steady cycle's peak speed (see coupled_field)
@@ -227,18 +228,10 @@ def state_rate(params: NetParams, state: NetState, signal=0.0) -> NetState:
     )
 
 
-def _axpy(a, x, y):
-    return jax.tree_util.tree_map(lambda xi, yi: yi + a * xi, x, y)
-
-
 def step(params: NetParams, state: NetState, dt, signal=0.0) -> NetState:
-    """One RK4 step of dt seconds. ``signal``: the external signal at the step's middle (entrainment), held over it."""
-    k1 = state_rate(params, state, signal)
-    k2 = state_rate(params, _axpy(0.5 * dt, k1, state), signal)
-    k3 = state_rate(params, _axpy(0.5 * dt, k2, state), signal)
-    k4 = state_rate(params, _axpy(dt, k3, state), signal)
-    ks = jax.tree_util.tree_map(lambda a, b, c, d: (a + 2 * b + 2 * c + d) / 6.0, k1, k2, k3, k4)
-    return _axpy(dt, ks, state)
+    """One RK4 step of dt seconds (``cpgjax.solvers``). ``signal``: the external signal at the step's middle
+    (entrainment), held over it."""
+    return solvers.rk4(lambda s: state_rate(params, s, signal), state, dt)
 
 
 class Trace(NamedTuple):

@@ -5,15 +5,7 @@ import numpy as np
 
 from cpgjax.network import dynamics as dyn
 from cpgjax.network import gaits, measure
-
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+from cpgjax.plots import plt, savefig
 
 
 def _joined(traces):
@@ -26,9 +18,6 @@ def _joined(traces):
 def gait_figure(path: str, net, traces, sequence, T) -> str:
     """Joint angles, phase lags behind FR against the gaits' targets, the first transition up close, and each
     leg's orbit in the network over its own learned cycle."""
-    from cpgjax.plots import savefig
-
-    plt = _plt()
     p = net.params
     t, q, th = _joined(traces)
     fig = plt.figure(figsize=(14, 11))
@@ -78,9 +67,6 @@ def gait_figure(path: str, net, traces, sequence, T) -> str:
 
 def entrain_figure(path: str, net, runs, reset, holds, T) -> str:
     """Frequency estimate and phase error of every entrainment run, the reset's phase shift, the held limb."""
-    from cpgjax.plots import savefig
-
-    plt = _plt()
     fig, axes = plt.subplots(2, 3, figsize=(15, 8))
     for kind, ls in zip(runs, ("-", "--")):
         for r, col in zip(runs[kind], plt.cm.viridis(np.linspace(0, 0.9, len(runs[kind])))):

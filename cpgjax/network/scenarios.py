@@ -14,9 +14,10 @@ from typing import NamedTuple
 
 import numpy as np
 
+from cpgjax import cycle as cyc
 from cpgjax import files, fit, orbit
 from cpgjax import model as model_io
-from cpgjax.network import analysis, build, gaits, legs, measure
+from cpgjax.network import analysis, behaviour, build, gaits, legs, measure, plots, trials
 from cpgjax.network import dynamics as dyn
 from cpgjax.network import io as net_io
 from cpgjax.network import units as un
@@ -110,9 +111,6 @@ def _switching(net, state, T, cfg) -> dict:
     """Behaviour switching in the same joint space: FR takes FL's stride. The report first (starts on FR's cycle
     rolled out under FL's CPG), then the live switch where FR's cycle is farthest from FL's: its largest step
     against the new cycle's, and when FR is within 1 % of the new cycle's size."""
-    from cpgjax import cycle as cyc
-    from cpgjax.network import behaviour
-
     report = behaviour.switch_report(net.models[0], net.models[1])
     p, spp = net.params, cfg.steps_per_period
     old = measure.own_cycles(p)[0]
@@ -132,8 +130,6 @@ def _switching(net, state, T, cfg) -> dict:
 
 def gait_transitions(cfg: GaitConfig, out_dir: str) -> dict:
     """Fit the legs, lock every preset, run the sequence and the modulations; write gaits.png, gaits.json."""
-    from cpgjax.network import plots
-
     os.makedirs(out_dir, exist_ok=True)
     t0 = time.perf_counter()
     net, fits = leg_network(cfg, out_dir, cfg.sequence[0])
@@ -211,8 +207,6 @@ def entrain_config(**overrides) -> EntrainConfig:
 
 def entrainment(cfg: EntrainConfig, out_dir: str) -> dict:
     """Entrain the leg network, reset a leg's phase, hold a limb and let go; write entrainment.png and .json."""
-    from cpgjax.network import plots, trials
-
     os.makedirs(out_dir, exist_ok=True)
     net, fits = leg_network(cfg, out_dir, cfg.gait)
     T = net.period
