@@ -18,6 +18,7 @@ import json
 import math
 import os
 import tempfile
+import zipfile
 
 import numpy as np
 from typing import Iterable, Iterator
@@ -130,6 +131,22 @@ def atomic_open(path: str, mode: str = "wb", encoding: str | None = None):
             yield f
             f.flush()
             os.fsync(f.fileno())
+
+
+def read_npz(path: str, what: str, writer: str, hint: str = "", refit: str = "") -> dict:
+    """Every array of a cpgjax ``.npz`` archive (no pickles), or one line: missing, a folder, not an archive
+    (``hint`` added), corrupt. ``what``: "model", "network"; ``writer``: the command that writes one."""
+    if not os.path.exists(path):
+        raise InputError(f"{what} file {path!r} does not exist")
+    if os.path.isdir(path):
+        raise InputError(f"{what} {path!r} is a folder; give the .npz file `{writer}` wrote")
+    if not zipfile.is_zipfile(path):
+        raise InputError(f"{path!r} is not a cpgjax {what} file{hint}: a {what} is the .npz archive `{writer} --out` writes")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as e:
+        raise InputError(f"{what} file {path!r} is corrupt ({type(e).__name__}); {refit}") from None
 
 
 def read_text(path: str, what: str, hint: str = "") -> str:

@@ -26,8 +26,6 @@ so a loaded model reproduces rollouts bit for bit.
 from __future__ import annotations
 
 import json
-import os
-import zipfile
 from typing import NamedTuple
 
 import jax.numpy as jnp
@@ -114,18 +112,8 @@ def _bad(path, what):
 
 def _read(path: str) -> tuple[dict, dict]:
     """The archive's arrays and its parsed metadata, or one line saying why they are not a model."""
-    if not os.path.exists(path):
-        raise InputError(f"model file {path!r} does not exist")
-    if os.path.isdir(path):
-        raise InputError(f"model {path!r} is a folder; give the .npz file `cpgjax fit` wrote")
-    if not zipfile.is_zipfile(path):
-        hint = " (a .npy array, not a model)" if path.lower().endswith(".npy") else ""
-        raise InputError(f"{path!r} is not a cpgjax model file{hint}: a model is the .npz archive `cpgjax fit --out` writes")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as e:
-        raise _bad(path, f"is corrupt ({type(e).__name__})") from None
+    hint = " (a .npy array, not a model)" if path.lower().endswith(".npy") else ""
+    arrays = files.read_npz(path, "model", "cpgjax fit", hint, refit="refit it with `cpgjax fit`")
     return _parse(arrays, path)
 
 

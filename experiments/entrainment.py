@@ -3,8 +3,6 @@ limb held by a hand and released, measured against the network targets (docs/net
 
     python experiments/entrainment.py [--out DIR] [--data laikago_walk.npy] [--quick]
 """
-import argparse
-
 from cpgjax.network import scenarios
 
 
@@ -16,9 +14,4 @@ def get_config(quick: bool = False, data: str | None = None):
 
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--out", default="out/entrainment")
-    ap.add_argument("--data", default=None, help="laikago_walk.npy (default: ../shared/data/mocap beside the repo)")
-    ap.add_argument("--quick", action="store_true")
-    a = ap.parse_args()
-    print(scenarios.format_entrainment(scenarios.entrainment(get_config(a.quick, a.data), a.out)))
+    scenarios.main(__doc__, "out/entrainment", get_config, scenarios.entrainment, scenarios.format_entrainment)

@@ -3,8 +3,6 @@ amplitude changes, measured against the network targets (docs/networks.md).
 
     python experiments/gait_transitions.py [--out DIR] [--data laikago_walk.npy] [--quick]
 """
-import argparse
-
 from cpgjax.network import scenarios
 
 
@@ -16,9 +14,4 @@ def get_config(quick: bool = False, data: str | None = None):
 
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--out", default="out/gaits")
-    ap.add_argument("--data", default=None, help="laikago_walk.npy (default: ../shared/data/mocap beside the repo)")
-    ap.add_argument("--quick", action="store_true")
-    a = ap.parse_args()
-    print(scenarios.format_gaits(scenarios.gait_transitions(get_config(a.quick, a.data), a.out)))
+    scenarios.main(__doc__, "out/gaits", get_config, scenarios.gait_transitions, scenarios.format_gaits)

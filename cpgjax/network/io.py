@@ -16,8 +16,6 @@ atomic; a malformed file is one line naming what is wrong.
 from __future__ import annotations
 
 import json
-import os
-import zipfile
 
 import jax.numpy as jnp
 import numpy as np
@@ -78,15 +76,7 @@ def _bad(path, what):
 
 
 def _read(path: str) -> tuple[dict, dict]:
-    if not os.path.exists(path):
-        raise InputError(f"network file {path!r} does not exist")
-    if os.path.isdir(path) or not zipfile.is_zipfile(path):
-        raise InputError(f"{path!r} is not a cpgjax network file: a network is the .npz archive `cpgjax couple --out` writes")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as e:
-        raise _bad(path, f"is corrupt ({type(e).__name__})") from None
+    arrays = files.read_npz(path, "network", "cpgjax couple", refit="rebuild it with `cpgjax couple`")
     try:
         meta = json.loads(bytes(arrays.pop("meta.json")).decode())
     except KeyError:

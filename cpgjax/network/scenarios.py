@@ -8,6 +8,7 @@ phase reset on an event, and a limb held by a hand and released. Both write thei
 """
 from __future__ import annotations
 
+import argparse
 import os
 import time
 from typing import NamedTuple
@@ -250,3 +251,13 @@ def quick(cfg):
         fields.update(ratios=(0.7, 1.4), signals=("sine",), periods=10.0, steps_per_period=100)
     return cfg._replace(**fields)
 
+
+
+def main(doc: str, out: str, get_config, run, fmt, argv=None) -> None:
+    """The experiment scripts' whole command line: ``--out``, ``--data``, ``--quick``; runs and prints the summary."""
+    ap = argparse.ArgumentParser(description=doc)
+    ap.add_argument("--out", default=out)
+    ap.add_argument("--data", default=None, help="laikago_walk.npy (default: ../shared/data/mocap beside the repo)")
+    ap.add_argument("--quick", action="store_true", help="a shrunken run (smoke tests)")
+    a = ap.parse_args(argv)
+    print(fmt(run(get_config(a.quick, a.data), a.out)))
