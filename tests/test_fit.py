@@ -25,6 +25,7 @@ def _check_targets(rep):
     assert abs(rep["trivial_multiplier"] - 1.0) < 0.05
 
 
+@pytest.mark.slow  # a full default fit: the fast lane's fits are small (test_fit_pinned pins the fit itself)
 def test_heart_fixture_meets_targets(fitted_model_2d):
     _check_targets(report.check(fitted_model_2d, grid=32, n_recovery=100))
 

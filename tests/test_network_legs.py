@@ -15,9 +15,12 @@ import pytest
 
 from cpgjax import fit, shapes
 from cpgjax import network
-from cpgjax.network import gaits, measure, scenarios
+from cpgjax.network import gaits, legs as leg_data, measure, scenarios
 
 pytestmark = pytest.mark.slow
+# The Laikago clip is read from ../shared/data/mocap beside the repo; where it is absent these tests skip.
+needs_laikago = pytest.mark.skipif(not os.path.isfile(leg_data.DEFAULT_PATH),
+                                   reason="../shared/data/mocap/laikago_walk.npy absent")
 
 ROOT = os.path.join(os.path.dirname(__file__), "..")
 STEP_TOL = 1e-4
@@ -26,6 +29,8 @@ SPP = 200  # steps per period
 
 @pytest.fixture(scope="module")
 def legs():
+    if not os.path.isfile(leg_data.DEFAULT_PATH):
+        pytest.skip("../shared/data/mocap/laikago_walk.npy absent")
     cfg = scenarios.quick(scenarios.gait_config())
     net, fits = scenarios.leg_network(cfg)
     return net
@@ -123,6 +128,7 @@ def _experiment(name):
     return mod
 
 
+@needs_laikago
 def test_gait_transitions_experiment_quick(tmp_path):
     cfg = _experiment("gait_transitions").get_config(quick=True)
     summary = scenarios.gait_transitions(cfg, str(tmp_path))
@@ -133,6 +139,7 @@ def test_gait_transitions_experiment_quick(tmp_path):
     assert "walk" not in scenarios.format_gaits(summary).split("\n")[0]
 
 
+@needs_laikago
 def test_entrainment_experiment_quick(tmp_path):
     cfg = _experiment("entrainment").get_config(quick=True)
     summary = scenarios.entrainment(cfg, str(tmp_path))
