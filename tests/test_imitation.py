@@ -340,6 +340,7 @@ def test_track_and_fill_two_markers(tmp_path):
     assert "no right palm marker" in _one_line(e) and "--marker-rgb-right" in str(e.value)
 
 
+@pytest.mark.slow
 def test_place_paths_mirrors_the_left_path(region):
     cfg = mt.default_config()
     right_region = mt.mirror_u(region, 640)

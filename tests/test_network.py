@@ -39,7 +39,7 @@ def _steady_steps(pair, factor=1.0):
     return measure.steady_step(pair.params, pair.period / 200, factor * np.asarray(pair.params.omega))
 
 
-def test_step_is_pure_jit_vmap_and_grad(pair):
+def test_step_is_pure_jit_and_vmap(pair):
     p, dt = pair.params, pair.period / 200
     s = network.init(p)
     s1 = jax.jit(network.step)(p, s, dt)
@@ -50,6 +50,12 @@ def test_step_is_pure_jit_vmap_and_grad(pair):
     out = jax.jit(jax.vmap(lambda st: network.step(p, st, dt)))(batch)
     assert out.x.shape == (3, 4) and out.omega.value.shape == (3, 2)
     assert np.allclose(out.x[0], s1.x, atol=1e-6)
+
+
+@pytest.mark.slow  # grad through a rollout compiles the network's step a third time, its reverse pass too
+def test_grad_reaches_the_network_params(pair):
+    p, dt = pair.params, pair.period / 200
+    s = network.init(p)
 
     def loss(params):
         last, _ = network.rollout(params, s, 40, dt)
@@ -225,6 +231,7 @@ def test_switch_keeps_the_output_and_reaches_the_new_cycle(pair, locked, small_m
     assert measure.distance_to_own(net2.params, tr.q[-100:]).max() < 0.01
 
 
+@pytest.mark.slow  # compiles the network's steady field inside the sweep
 def test_network_basin_sweep(pair):
     c = network.locked_cycle(pair)
     pts = cyc.sample(c, 16)
