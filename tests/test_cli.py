@@ -1,5 +1,7 @@
 """The CLI end to end in subprocesses: the happy path and every bad input
 (one line on stderr, exit status 2, nothing written)."""
+import contextlib
+import io
 import json
 import os
 import subprocess
@@ -41,9 +43,14 @@ def model_file(tmp_path_factory):
     demo = d / "demo.csv"
     np.savetxt(demo, shapes.make_demo("ellipse", loops=4, seed=0), delimiter=",")
     out = d / "m.npz"
-    rc, so, se = cli("fit", demo, "--out", out, "--rate", 100, "--steps", 400, "--width", 16)
-    assert rc == 0, se
-    assert "period" in so and out.exists()
+    # `cpgjax fit` in this process (the subprocess tests below pay their own start-up; a fit's is the largest)
+    from cpgjax.cli import main
+
+    so = io.StringIO()
+    with contextlib.redirect_stdout(so):
+        rc = main(["fit", str(demo), "--out", str(out), "--rate", "100", "--steps", "400", "--width", "16"])
+    assert rc == 0
+    assert "period" in so.getvalue() and out.exists()
     return out
 
 

@@ -57,6 +57,7 @@ def _disc_frames(centres, size=(640, 480), rgb=(217, 13, 13)):
 # --- the mentor ---------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_region_and_placed_heart_keep_the_margin(region):
     cfg = mt.default_config()
     path = mt.place_path(mt.shape_loop("heart"), region, cfg)
