@@ -117,7 +117,10 @@ def test_duration_is_wall_time(files, rate):
     mt = tel["motion_ticks"]
     motion = times[mt] - times[0]  # first packet to the first ramp packet, as the device saw them
     ramp = times[-1] - times[mt]  # to the release packet
-    assert 1.0 - T - 0.002 <= motion <= 1.0 + LATE_S, (motion, tel)
+    # The emulator stamps a packet when its reader thread gets the CPU: on a loaded 2-core host the first stamp
+    # can come a few ms late (4.4 ms seen), shortening the span it sees. Counting ticks instead of wall time would
+    # show as far more (a host holding 1650 of 2000 Hz: 0.17 s short).
+    assert 1.0 - T - 0.01 <= motion <= 1.0 + LATE_S, (motion, tel)
     assert 1.0 - 1e-6 <= tel["motion_s"] <= 1.0 + LATE_S
     assert ramp <= max_ramp_s(files["maestro"]) + LATE_S, (ramp, tel)
     assert released and len(times) == tel["packets"] + 1
