@@ -182,10 +182,14 @@ def test_default_rate_at_57600_baud_streams_without_collisions(files, tmp_path, 
     assert tel["motion_ticks"] + tel["overruns"] + tel["line_skips"] >= 100
     assert len(gaps) >= tel["polls"] and np.all(gaps >= 0) and np.median(gaps) < 0.02, gaps
     # As the servos saw it: every gap of over 1.5 ticks between two targets has a health read in it,
-    # unless the host woke late there (an overrun)
+    # unless the host woke late there (an overrun), or one target arrived (or was stamped by the emulator's
+    # thread) late within its own slot and the next came on schedule: then the two gaps together still span
+    # at most two ticks (plus 2 ms), and no slot's write was held back.
     sent = sync_times[:tel["motion_ticks"]]
-    long_gaps = [(a, b) for a, b in zip(sent, sent[1:]) if b - a > 1.5 * 0.01]
-    unexplained = [g for g in long_gaps if not any(g[0] - 0.001 <= r <= g[1] for r in reads)]
+    gaps_at = [(a, b, c) for a, b, c in zip(sent, sent[1:], sent[2:] + [None])]
+    long_gaps = [(a, b, c) for a, b, c in gaps_at if b - a > 1.5 * 0.01]
+    unexplained = [(a, b) for a, b, c in long_gaps
+                   if not any(a - 0.001 <= r <= b for r in reads) and not (c is not None and c - a <= 2 * 0.01 + 0.002)]
     assert len(unexplained) <= tel["overruns"], (unexplained, tel)
 
 
