@@ -21,6 +21,7 @@ COMMAND_MODULES = (
     "cpgjax.imitation.cli",
     "cpgjax.bench.cli",
     "cpgjax.network.cli",
+    "cpgjax.rig.cli",
 )
 
 
