@@ -4,6 +4,7 @@ covered) are what a client sees. Rendering runs as in the imitation tests (MUJOC
 GL libraries .ci/run installs): no skip when it is missing, the tests fail."""
 import os
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -154,6 +155,26 @@ def test_bad_input_is_one_line_and_exit_2(argv, capsys):
     assert cli.main(["rig", *argv]) == 2
     err = capsys.readouterr().err
     assert err.startswith("cpgjax: error: ") and err.count("\n") == 1
+
+
+def test_a_stalled_physics_slips_and_says_so():
+    lines = []
+    with Rig(_cfg(), warn=lines.append) as r:
+        with r.physics.lock:  # the physics cannot step for 0.6 s of wall time (1.2 s simulated at 2x)
+            time.sleep(0.6)
+        time.sleep(0.1)
+        st = r.stats()
+    assert st["slips"] >= 1 and st["slipped_s"] > 0.6
+    assert any("the physics fell" in line and "cannot keep up" in line for line in lines), lines
+
+
+def test_a_taken_port_is_one_line_and_exit_2(capsys):
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        assert cli.main(["rig", "--port", str(s.getsockname()[1])]) == 2
+    err = capsys.readouterr().err
+    assert "Address already in use" in err and err.count("\n") == 1
 
 
 def test_the_rig_refuses_to_overwrite_a_file_it_did_not_write(tmp_path):

@@ -30,7 +30,7 @@ class RigConfig(NamedTuple):
     limbs: str = "left"  # servos the calibration lists: "left" (2, as `cpgjax demo`) or "both" (4)
     pulse_range: tuple = (1000.0, 2000.0)  # µs at spool length 0 and at the spool's full reel
     jpeg_quality: int = 85  # OpenCV JPEG quality, 1..100
-    max_lag: float = 0.25  # simulated s the physics may fall behind before it slips (counted, warned)
+    max_lag: float = 0.25  # s (wall clock) the physics may fall behind before it slips (counted, warned)
     serial_timeout: float = 0.0  # the emulated Maestro's serial timeout setting, s (0 = off)
 
 

@@ -6,7 +6,7 @@ lengths (``servos.spool_lengths``) and moves each spool's setpoint toward
 its length at most the env's servo speed (the same slew as the simulated
 demo), then ``mj_step``. The clock is honest: step k is due at wall time
 anchor + k dt / time_factor. A late thread catches up by stepping the steps
-it owes; falling more than ``max_lag`` simulated seconds behind, it gives
+it owes; falling more than ``max_lag`` seconds (wall clock) behind, it gives
 that time up (a *slip*: counted, added to ``slipped_s`` and reported through
 ``warn``) rather than drifting silently.
 """
@@ -70,7 +70,7 @@ class Physics(threading.Thread):
             if due <= 0:
                 self._halt.wait(min(0.005, (done + 1 - (now - anchor) * per_wall) / per_wall))
                 continue
-            if due * dt > self.max_lag:
+            if due / per_wall > self.max_lag:
                 self._slip(due - 1, dt, now)
                 done += due - 1
                 due = 1
@@ -82,8 +82,8 @@ class Physics(threading.Thread):
         self.slipped_s += steps * dt
         if now - self._last_warn >= WARN_EVERY:
             self._last_warn = now
-            self.warn(f"rig: the physics fell {steps * dt:.2f} s behind {self.time_factor:g}x real time and skipped it "
-                      f"({self.slips} slip(s), {self.slipped_s:.2f} s in all): the host cannot keep up; try a lower --time-factor or --fps")
+            self.warn(f"rig: the physics fell {steps * dt / self.time_factor:.2f} s behind {self.time_factor:g}x real time and "
+                      f"skipped {steps * dt:.2f} simulated s ({self.slips} slip(s), {self.slipped_s:.2f} s in all): the host cannot keep up; try a lower --time-factor or --fps")
 
     def _step(self, n: int) -> None:
         positions, stamp = self.maestro.snapshot()

@@ -10,8 +10,8 @@ an MJPEG camera on 127.0.0.1, as one context manager.
 
 Start order: every setting and the calibration path are checked, the puppet
 is settled (its spools at the idle length), the port is bound, then the
-Maestro, physics and camera threads start and the first frame is rendered
-before the server accepts clients; a failure on the way undoes what was
+Maestro and camera threads start, the first frame is rendered, the physics
+starts its clock and the server accepts clients; a failure on the way undoes what was
 started. ``close`` (and leaving the ``with``) stops the server (its clients'
 threads joined), the camera (its renderer closed on its own thread), the
 physics and the pty, and removes a temporary calibration.
@@ -112,9 +112,9 @@ class Rig:
             self.camera = Camera(self.physics, hub.publish, fps=c.fps, quality=c.jpeg_quality, cover=self.cover,
                                  warn=self.warn, paused=lambda: self.server.dropped)
             self.maestro.start()
-            self.physics.start()
             self.camera.start()
-            self._first_frame(hub)
+            self._first_frame(hub)  # the renderer's start-up is heavy: the physics' clock starts after it
+            self.physics.start()
             self.server.start()
             self._write_calibration(target, smap, ecfg)
             self.started_at = time.monotonic()
