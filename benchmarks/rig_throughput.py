@@ -7,10 +7,12 @@ Maestro bytes with pyserial.
 
     python benchmarks/rig_throughput.py [--fps 15,20,30] [--seconds 10] [--trials 6] [--size 640x480]
 
-Per fps: frames received per second by one client reading the whole time, the rig's own
+Per fps (at --size): frames received per second by one client reading the whole time, the rig's own
 summary (real-time factor, slips, frame slots missed). Latency (at the first fps): a Set
-Multiple Targets write to the first frame read whose tracked marker is 3 px or more off
-its settled place, over --trials moves between two arm poses.
+Multiple Targets write (at 640x480) to the first frame read whose tracked marker is 3 px or more off
+its settled place, over --trials moves between two arm poses; then the same moves on a rig
+in this process, timed on the exact marker pixel, to split that into the physics' share
+and the camera's.
 """
 from __future__ import annotations
 
@@ -32,6 +34,7 @@ from cpgjax.hardware import maestro as ms  # noqa: E402
 from cpgjax.vision import marker  # noqa: E402
 
 RED = np.array((0.85, 0.05, 0.05)) * 255
+VGA = "640x480"  # latency is measured at the seed's VGA: the default marker detector wants its ~250 marker pixels
 POSES_US = ((1280.0, 1600.0), (1440.0, 1880.0))  # two left-arm poses, µs on channels 0, 1 (0.07/0.15 m and 0.11/0.22 m)
 
 
@@ -115,6 +118,24 @@ def latency(fps: float, size: str, trials: int) -> list[float]:
     return out
 
 
+def truth_latency(trials: int) -> tuple[list[float], dict]:
+    """The same moves on a rig in this process, timed on the exact marker pixel (no camera in the way)."""
+    from cpgjax.rig import Rig  # MuJoCo loads with it: the subprocess parts above do not need it here
+
+    out = []
+    with Rig() as r, serial.Serial(r.pty_path, timeout=0.1) as port:
+        for k in range(trials + 1):
+            time.sleep(2.5)  # settled (the strings swing about a second)
+            base = r.marker_uv()
+            t_write = time.monotonic()
+            port.write(ms.set_multiple_targets(0, [int(round(4 * x)) for x in POSES_US[k % 2]]))
+            while np.abs(r.marker_uv() - base).max() < 3.0:
+                time.sleep(0.001)
+            if k:
+                out.append(time.monotonic() - t_write)
+        return out, r.stats()
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--fps", default="15,20,30")
@@ -128,9 +149,14 @@ def main(argv=None) -> int:
         r = throughput(fps, args.size, args.seconds)
         print(f"  asked {fps:g} fps: received {r['received_fps']:.1f} fps; rendered {r['rendered']}, slots missed {r['missed']}; "
               f"physics {r['realtime_factor']}x real time, {r['slips']} slip(s)")
-    lat = np.array(latency(rates[0], args.size, args.trials)) * 1e3
-    print(f"  serial write -> first client frame with the marker moved >= 3 px, at {rates[0]:g} fps over {len(lat)} moves: "
+    lat = np.array(latency(rates[0], VGA, args.trials)) * 1e3
+    print(f"  serial write -> first client frame with the marker moved >= 3 px, at {VGA} and {rates[0]:g} fps over {len(lat)} moves: "
           f"median {np.median(lat):.0f} ms, min {lat.min():.0f} ms, max {lat.max():.0f} ms")
+    truth, st = truth_latency(args.trials)
+    truth = np.array(truth) * 1e3
+    print(f"    of which: serial write -> first physics step on the new positions median {st['serial_to_step_ms_p50']:.1f} ms "
+          f"(max {st['serial_to_step_ms_max']:.1f}); write -> exact marker moved >= 3 px median {np.median(truth):.0f} ms "
+          f"(min {truth.min():.0f}, max {truth.max():.0f}): the spool's slew and the arm's own dynamics")
     return 0
 
 
