@@ -232,3 +232,17 @@ def test_the_command_prints_its_lines_and_exits_0_on_sigterm(tmp_path):
             p.kill()
     assert p.returncode == 0, err
     assert "rig stopped by SIGTERM" in err and err.count("\n") == 1, err
+
+
+def test_a_render_failure_mid_run_ends_the_stream(monkeypatch):
+    lines = []
+    with Rig(_cfg(), warn=lines.append) as r:
+        cap = cv2.VideoCapture(r.url)
+        assert cap.read()[0]
+        monkeypatch.setattr(r.camera, "_frame", lambda _r: 1 / 0)
+        t_end = time.monotonic() + 3.0
+        while cap.read()[0]:
+            assert time.monotonic() < t_end, "the stream froze instead of ending"
+        cap.release()
+        assert r.stats()["camera_error"].startswith("the camera stopped (ZeroDivisionError")
+    assert any("its stream ends" in line for line in lines)

@@ -53,9 +53,10 @@ class Cover:
 
 class Camera(threading.Thread):
     def __init__(self, physics: Physics, publish: Callable, *, fps: float, quality: int, cover: Cover,
-                 warn: Callable[[str], None], paused: Callable[[], bool] = lambda: False):
+                 warn: Callable[[str], None], paused: Callable[[], bool] = lambda: False, on_fail: Callable[[], None] = lambda: None):
         super().__init__(name="rig-camera", daemon=True)
         self.physics, self.publish, self.cover, self.warn, self.paused = physics, publish, cover, warn, paused
+        self.on_fail = on_fail  # called when a render fails mid-run (the stream should end, not freeze)
         self.period = 1.0 / float(fps)
         self.params = [cv2.IMWRITE_JPEG_QUALITY, int(quality)]
         self.ready = threading.Event()
@@ -80,6 +81,10 @@ class Camera(threading.Thread):
         try:
             self.ready.set()
             self._loop(r)
+        except Exception as e:  # noqa: BLE001 - a GL or encoder failure mid-run: say so and end the stream
+            self.error = f"the camera stopped ({type(e).__name__}: {e})"
+            self.warn(f"rig: {self.error}; its stream ends")
+            self.on_fail()
         finally:
             r.close()
 

@@ -110,7 +110,7 @@ class Rig:
                                    time_factor=c.time_factor, max_lag=c.max_lag, warn=self.warn)
             self.cover = Cover(m)
             self.camera = Camera(self.physics, hub.publish, fps=c.fps, quality=c.jpeg_quality, cover=self.cover,
-                                 warn=self.warn, paused=lambda: self.server.dropped)
+                                 warn=self.warn, paused=lambda: self.server.dropped, on_fail=self.server.drop)
             self.maestro.start()
             self.camera.start()
             self._first_frame(hub)  # the renderer's start-up is heavy: the physics' clock starts after it
@@ -174,7 +174,7 @@ class Rig:
     def stats(self) -> dict:
         """How well the rig keeps time: the physics' and the camera's figures, frames served."""
         return {**self.physics.stats(), **self.camera.stats(), "frames_served": self.server.hub.served,
-                "camera_dropped": self.server.dropped, "port_vanished": not self.maestro.connected}
+                "camera_dropped": self.server.dropped, "camera_error": self.camera.error, "port_vanished": not self.maestro.connected}
 
     # faults --------------------------------------------------------------------
     def drop_camera(self) -> None:
