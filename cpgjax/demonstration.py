@@ -29,6 +29,7 @@ import numpy as np
 from tqdm import tqdm
 
 from cpgjax import cycle as cyc
+from cpgjax import proximity
 from cpgjax.errors import InputError
 from cpgjax.recording import Recording, load, read, validate  # noqa: F401 (re-exported)
 
@@ -300,6 +301,13 @@ def check_planar_simple(c: cyc.Cycle, name: str = "demo", n: int = 512):
     if hit.any():
         i, j = np.argwhere(hit)[0]
         pt = a[i] + s[i, j] * d[i]
+        phase_i, phase_j = 2 * np.pi * i / n, 2 * np.pi * j / n
+        if proximity.is_turn(c.coef, phase_i, phase_j):
+            raise InputError(
+                f"{name}: the averaged 2-D cycle makes a tiny loop at a sharp turn near phase {phase_i:.2f} rad "
+                f"({pt[0]:.4g}, {pt[1]:.4g}): its strokes there run closer than the recording's noise; cpgjax does not "
+                "yet round turns this sharp: record that turn a little wider or with less noise"
+            )
         raise InputError(
             f"{name}: the 2-D cycle crosses itself near ({pt[0]:.4g}, {pt[1]:.4g}); a self-crossing path cannot be "
             "the limit cycle of an autonomous planar CPG: record it with a third joint or as separate non-crossing loops"

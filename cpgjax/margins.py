@@ -27,6 +27,7 @@ from typing import NamedTuple
 import numpy as np
 
 from cpgjax import cycle as cyc
+from cpgjax import proximity
 from cpgjax.errors import InputError
 
 
@@ -179,13 +180,32 @@ def build(coef_norm: np.ndarray, *, n: int = 512, band: float = 0.12, alpha: flo
     w_min = min(w_out.min(), w_in.min())
     if w_min < 0.001 * size:
         i = int(np.argmin(np.minimum(w_out, w_in)))
-        raise InputError(
-            f"{name}: the cycle comes within {2 * w_min / alpha / size:.1%} of its size of itself near phase {phase[i]:.2f} rad, "
-            "leaving no room for a basin; record a path that keeps its loops apart"
-        )
+        raise InputError(_no_room(coef_norm, c, phase, i, n_out if d == 2 and w_out[i] <= w_in[i] else
+                                  (-n_out if d == 2 else t), d, name))
     obstacles = np.zeros((n, 1, 1)) if d == 2 else directional_obstacles(c, frame)
     return Band(phase=phase, c=c, dc=dc, ddc=ddc, frame=frame, inner=w_in, outer=w_out, reach_in=r_in, reach_out=r_out,
                 obstacles=obstacles)
+
+
+def _no_room(coef_norm, c, phase, i, direction, d, name) -> str:
+    """The one-line refusal where the band has no room at table point i: a sharp turn or a contact (cpgjax.proximity)."""
+    dd = c - c[i]
+    n2 = np.sum(dd * dd, -1)
+    if d == 2:
+        proj = dd @ direction[i]
+    else:  # the worst normal direction: the part of dd across the tangent
+        proj = np.sqrt(np.maximum(n2 - (dd @ direction[i]) ** 2, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(proj > 1e-12, n2 / (2.0 * proj), np.inf)
+    r[i] = np.inf
+    j = int(np.argmin(r))
+    dc = cyc.evaluate(coef_norm, phase[i:i + 1], 1)[0]
+    ddc = cyc.evaluate(coef_norm, phase[i:i + 1], 2)[0]
+    v = float(np.linalg.norm(dc))
+    kappa = float(np.sqrt(max(np.dot(ddc, ddc) * v * v - np.dot(dc, ddc) ** 2, 0.0))) / max(v, 1e-300) ** 3
+    size = float(np.linalg.norm(c.max(0) - c.min(0)))
+    radius = (1.0 / kappa if kappa > 0 else np.inf) / size
+    return proximity.narrow_message(name, coef_norm, float(phase[i]), float(phase[j]), float(np.sqrt(n2[j])) / size, radius)
 
 
 def margin_curves(b: Band):

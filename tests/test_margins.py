@@ -79,7 +79,7 @@ def test_self_touching_cycle_rejected():
     coef, _ = cyc.fit_fourier(ph, pts, max_harmonics=3)
     center, scale = fit.normalisation(coef)  # the thin joint is floored at 5 % of the largest range
     coef[0] = 0.0
-    with pytest.raises(InputError, match="comes within"):
+    with pytest.raises(InputError, match="doubles back"):  # a turn, named as one (tests/test_proximity.py)
         margins.build(coef / scale, n=256)
 
 

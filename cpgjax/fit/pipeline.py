@@ -8,7 +8,7 @@ import jax
 import numpy as np
 
 from cpgjax import cycle as cyc
-from cpgjax import demonstration, margins, oscillators
+from cpgjax import demonstration, margins, oscillators, proximity
 from cpgjax.errors import InputError
 from cpgjax.fit.acceptance import CheckRecord
 from cpgjax.fit.ahead import CompileAhead
@@ -78,6 +78,8 @@ def prepare(c: cyc.Cycle, cfg: FitConfig, name: str) -> Setup:
     coef_n = c.coef.copy()
     coef_n[0] = 0.0
     coef_n = coef_n / scale
+    for contact in proximity.contacts(coef_n)[:1]:  # distinct parts too close for a basin between them
+        raise InputError(proximity.contact_message(name, contact))
     band = margins.build(coef_n, n=cfg.n_phase, band=cfg.band, alpha=cfg.alpha, name=name)
     osc = oscillators.get(cfg.base)
     base_params = osc.init()
