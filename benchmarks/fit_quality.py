@@ -17,18 +17,46 @@ from cpgjax import model as model_io
 from cpgjax import report, shapes
 
 IFLOW = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data", "iflow")
+MOCAP = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data", "mocap")
+# Issue 17's cases: the corner shapes (0.5 % noise) and the mocap loops (tiled 5 times, 0.5 % noise, a start-up transient).
+MOCAP_SETS = [("walk2d", "humanoid3d_walk", [0, 1]), ("walk3d", "humanoid3d_walk", [0, 1, 2]),
+              ("walk6d", "humanoid3d_walk", list(range(6))), ("laikago8d", "laikago_walk", [1, 2, 4, 5, 7, 8, 10, 11]),
+              ("laikago12d", "laikago_walk", list(range(12)))]
 SYNTHETIC = [("ellipse", "hopf"), ("bean", "hopf"), ("bean", "vanderpol"), ("heart", "hopf"), ("heart", "vanderpol"),
              ("trefoil3d", "hopf"), ("limbs4d", "hopf")]
 REAL = [("IShape", 0), ("IShape", 1), ("IShape", 2), ("OShape", 0), ("RShape", 0), ("RShape", 1),
         ("Drums", 0), ("Drums", 1), ("Drums", 2), ("Drums", 3), ("Drums", 4), ("Drums", 5)]
 
 
-def run_case(name, demo, base, tmp):
+def mocap_demo(clip, cols, loops=5, noise=0.005, seed=0):
+    """One mocap loop tiled ``loops`` times, a transient 0.3 x size off that settles in a third of a loop, noise."""
+    a = np.load(os.path.join(MOCAP, f"{clip}.npy"))[:, cols]
+    x = np.tile(a, (loops, 1))
+    size = np.linalg.norm(a.max(0) - a.min(0))
+    rng = np.random.default_rng(seed)
+    off = rng.standard_normal(x.shape[1])
+    x = x + 0.3 * size * off / np.linalg.norm(off) * np.exp(-np.arange(len(x)) / (len(a) / 3.0))[:, None]
+    rate = json.load(open(os.path.join(MOCAP, f"{clip}.json")))["rate_hz"]
+    return x + noise * size * rng.standard_normal(x.shape), rate
+
+
+def corner_cases():
+    """(name, demo, rate): the corner shapes and, where the data is there, the mocap column sets."""
+    cases = [(shape, shapes.make_demo(shape, noise=0.005, seed=0), 100.0) for shape in shapes.CORNER_SHAPES]
+    if os.path.isdir(MOCAP):
+        cases += [(name, *mocap_demo(clip, cols)) for name, clip, cols in MOCAP_SETS]
+    else:
+        print(f"(mocap loops not found at {MOCAP}: skipped)")
+    return cases
+
+
+def run_case(name, demo, base, tmp, rate=100.0):
     path = os.path.join(tmp, f"{name}.npy")
     np.save(path, demo)
     out = os.path.join(tmp, f"{name}.npz")
     t0 = time.perf_counter()
-    p = subprocess.run([sys.executable, "-m", "cpgjax.cli", "fit", path, "--out", out, "--base", base], capture_output=True, text=True)
+    p = subprocess.run([sys.executable, "-m", "cpgjax.cli", "fit", path, "--out", out, "--base", base, "--rate", str(rate)],
+                       capture_output=True, text=True)
     wall = time.perf_counter() - t0
     if p.returncode != 0:
         return {"case": name, "base": base, "error": p.stderr.strip()}
@@ -43,14 +71,20 @@ def run_case(name, demo, base, tmp):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="two synthetic cases only")
+    ap.add_argument("--corners", action="store_true", help="only issue 17's cases: corner shapes and mocap loops")
     ap.add_argument("--json")
     a = ap.parse_args()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for k, (shape, base) in enumerate(SYNTHETIC[:2] if a.quick else SYNTHETIC):
+        for name, demo, rate in corner_cases() if not a.quick else []:
+            rows.append(run_case(name, demo, "hopf", tmp, rate))
+            print(rows[-1], file=sys.stderr)
+        for k, (shape, base) in enumerate([] if a.corners else SYNTHETIC[:2] if a.quick else SYNTHETIC):
             rows.append(run_case(f"{shape}", shapes.make_demo(shape, seed=10 + k), base, tmp))
             print(rows[-1], file=sys.stderr)
-        if os.path.isdir(IFLOW) and not a.quick:
+        if a.corners:
+            pass
+        elif os.path.isdir(IFLOW) and not a.quick:
             for name, i in REAL:
                 rows.append(run_case(f"{name}{i}", np.load(os.path.join(IFLOW, f"{name}.npy"))[i], "hopf", tmp))
                 print(rows[-1], file=sys.stderr)
