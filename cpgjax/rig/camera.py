@@ -9,9 +9,15 @@ physics under its lock (``update_scene``, well under a millisecond) and
 rendered outside it, so the physics never waits for a frame. Frame slots
 missed because a render ran long are skipped, counted (``missed``) and
 reported through ``warn``: the stream never falls behind the clock.
+
+Rendering is the rig's one heavy load, so the camera thread runs at a lower
+CPU priority (``NICE``): where the host under test shares the machine, its
+stream and the emulated servos' replies keep their timing and the camera
+drops frames instead (counted, as any missed slot).
 """
 from __future__ import annotations
 
+import os
 import threading
 import time
 from typing import Callable, NamedTuple
@@ -26,6 +32,16 @@ from cpgjax.rig.physics import WARN_EVERY, Physics
 HIDDEN_GROUP = 3  # a geom group the renderer does not draw by default
 WINDOW = 2.0  # s of wall time over which missed frame slots are judged
 MISSED_WARN = 0.1  # warn when more than this share of a window's slots was missed
+NICE = 10  # how much lower the camera thread's CPU priority is than the rig's
+
+
+def _yield_cpu() -> None:
+    """Lower this thread's CPU priority by ``NICE`` (Linux: per thread); where the OS refuses, leave it."""
+    try:
+        tid = threading.get_native_id()
+        os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + NICE))
+    except (OSError, AttributeError):  # no per-thread priorities here (not Linux), or not allowed
+        pass
 
 
 class FrameInfo(NamedTuple):
@@ -69,6 +85,7 @@ class Camera(threading.Thread):
         self._last_warn = -1e9
 
     def run(self):
+        _yield_cpu()
         m = self.physics.m
         w, h = puppet.camera_size(m)
         try:
