@@ -125,10 +125,9 @@ def path_size(path) -> float:
     return float(np.max(p.max(0) - p.min(0)))
 
 
-class _Trail(NamedTuple):
-    """One puppet's babbling between trials (the scan's carry)."""
+class Trail(NamedTuple):
+    """One trail's babbling between trials (Table I's state; the MJX scan's carry beside the physics)."""
 
-    state: menv.State  # the physics
     cmd: jax.Array  # [k] the kept servo command
     mk: jax.Array  # [2] the marker where the kept command put it
     j: jax.Array  # goals met
@@ -140,6 +139,31 @@ class _Trail(NamedTuple):
     sigma: jax.Array  # move size factor
     last: jax.Array  # [k] the last kept move (zeros: none)
     stall: jax.Array  # trials since a goal was met
+
+
+class Plan(NamedTuple):
+    """What one trial tries (``propose``), and what ``judge`` needs to know of why."""
+
+    tried: jax.Array  # [k] the command held this trial
+    prop: jax.Array  # [k] the proposed move's command (kept if the trial is judged a success)
+    goal: jax.Array  # [2] the temporary goal while the trial runs
+    d_old: jax.Array  # the kept marker's distance to that goal, px
+    starting: jax.Array  # a start trial (the random configuration is held)
+    babbling: jax.Array  # a babbling trial (not start, not after done)
+    relook: jax.Array  # a stalled trail looks again at its kept command
+    replan: jax.Array  # a stalled approach restarts from a random kick
+
+
+def start_trail(c0) -> Trail:
+    """The trail before its first trial: the random start ``c0`` [k] kept, no goal yet."""
+    k = c0.shape[0]
+    return Trail(jnp.asarray(c0, jnp.float32), jnp.zeros(2), jnp.int32(0), jnp.int32(0), jnp.int32(0), jnp.zeros(2),
+                 jnp.bool_(False), jnp.int32(0), jnp.float32(1.0), jnp.zeros((k,), jnp.float32), jnp.int32(0))
+
+
+def trial_keys(key):
+    """(move, pick, noise) keys of one trial's key."""
+    return jax.random.split(key, 3)
 
 
 def _hold(env: menv.Env, state, target, frames: int):
@@ -172,10 +196,10 @@ def _move(config: BabbleConfig, k_move, k_pick, size, last, replan):
     return jnp.where(replan, config.kick * jax.random.uniform(k_move, (k,), jnp.float32, -1.0, 1.0), move)
 
 
-def _trial(env: menv.Env, config: BabbleConfig, path, c0, low, high, t: _Trail, x):
-    """One trial of one puppet (Table I, steps 3-5): hold a proposed command, keep it if the marker got
-    closer to the goal, move the goal on once it is met. Returns (the trail after it, its log row)."""
-    i, key = x
+def propose(config: BabbleConfig, path, c0, low, high, t: Trail, i, key) -> Plan:
+    """Table I, step 3: the command trial ``i`` holds (its ``key``: ``trial_keys``). The first
+    ``start_trials`` hold the random start ``c0``; a finished or relooking trail holds its kept
+    command; else a small bounded random move from it (``_move``), clipped to [low, high]."""
     starting = i < config.start_trials
     babbling = (~starting) & (~t.done)
     # Stalled: look again at the kept command (no move) every `relook` trials.
@@ -185,35 +209,52 @@ def _trial(env: menv.Env, config: BabbleConfig, path, c0, low, high, t: _Trail, 
     relook = relook & ~replan
     goal = _goal(path, t.j, t.m0, t.entry, t.n_app)
     d_old = jnp.linalg.norm(t.mk - goal)
-    k_move, k_pick, k_noise = jax.random.split(key, 3)
+    k_move, k_pick, _ = trial_keys(key)
     size = jnp.clip(t.sigma * config.gain * d_old, config.move_min, config.move_max)
     prop = jnp.clip(t.cmd + _move(config, k_move, k_pick, size, t.last, replan), low, high)
     tried = jnp.where(starting, c0, jnp.where(t.done | relook, t.cmd, prop))
-    state = _hold(env, t.state, env.commands(tried), config.settle_frames)
-    seen = env.observe(state) + config.pixel_noise * jax.random.normal(k_noise, (2,))
+    return Plan(tried, prop, goal, d_old, starting, babbling, relook, replan)
 
+
+def judge(config: BabbleConfig, path, c0, t: Trail, plan: Plan, i, seen):
+    """Table I, steps 4-6: the marker ``seen`` [2] after the plan's command settled. Keep the move
+    if the marker got closer to the goal, move the goal on once it is met, finish after the last.
+    Returns (the trail after the trial, its log row: tried, seen, goal, goals met before, kept, babbling)."""
     # The last start trial fixes the first goal from the settled marker.
     init = i == config.start_trials - 1
-    restart = init | replan
+    restart = init | plan.replan
     dists = jnp.linalg.norm(path - seen, axis=1)
     entry_new = jnp.argmin(dists)
     n_app_new = jnp.ceil(dists[entry_new] / config.goal_step).astype(jnp.int32)
-    moving = babbling & (~relook)
-    keep = moving & ((jnp.linalg.norm(seen - goal) < d_old) | (jnp.linalg.norm(seen - t.mk) < config.neutral) | replan)
-    mk = jnp.where(init | keep | relook, seen, t.mk)
+    moving = plan.babbling & (~plan.relook)
+    keep = moving & ((jnp.linalg.norm(seen - plan.goal) < plan.d_old) | (jnp.linalg.norm(seen - t.mk) < config.neutral)
+                     | plan.replan)
+    mk = jnp.where(init | keep | plan.relook, seen, t.mk)
     m0 = jnp.where(restart, seen, t.m0)
     entry = jnp.where(restart, entry_new, t.entry)
     n_app = jnp.where(restart, n_app_new, t.n_app)
-    j = jnp.where(replan, 0, t.j)
-    met = babbling & (jnp.linalg.norm(mk - _goal(path, j, m0, entry, n_app)) < config.close_enough)
+    j = jnp.where(plan.replan, 0, t.j)
+    met = plan.babbling & (jnp.linalg.norm(mk - _goal(path, j, m0, entry, n_app)) < config.close_enough)
     j = j + met.astype(jnp.int32)
     resized = jnp.clip(t.sigma * jnp.where(keep, config.grow, config.shrink), 0.1, 3.0)
-    after = _Trail(state, jnp.where(init, c0, jnp.where(keep, prop, t.cmd)), mk, j, n_app, entry, m0,
-                   done=t.done | (j >= n_app + path.shape[0]), used=t.used + babbling.astype(jnp.int32),
-                   sigma=jnp.where(relook, 1.0, jnp.where(moving, resized, t.sigma)),
-                   last=jnp.where(keep & ~replan, prop - t.cmd, jnp.zeros_like(t.last)),
-                   stall=jnp.where(met | replan | ~babbling, 0, t.stall + 1))
-    return after, (tried, seen, goal, j - met.astype(jnp.int32), keep | relook, babbling)
+    after = Trail(jnp.where(init, c0, jnp.where(keep, plan.prop, t.cmd)), mk, j, n_app, entry, m0,
+                  done=t.done | (j >= n_app + path.shape[0]), used=t.used + plan.babbling.astype(jnp.int32),
+                  sigma=jnp.where(plan.relook, 1.0, jnp.where(moving, resized, t.sigma)),
+                  last=jnp.where(keep & ~plan.replan, plan.prop - t.cmd, jnp.zeros_like(t.last)),
+                  stall=jnp.where(met | plan.replan | ~plan.babbling, 0, t.stall + 1))
+    return after, (plan.tried, seen, plan.goal, j - met.astype(jnp.int32), keep | plan.relook, plan.babbling)
+
+
+def _trial(env: menv.Env, config: BabbleConfig, path, c0, low, high, carry, x):
+    """One trial of one simulated puppet: ``propose``, hold the command ``settle_frames`` frames, ``judge``
+    what the camera sees (plus ``pixel_noise``). Returns (the (physics, trail) after it, its log row)."""
+    state, t = carry
+    i, key = x
+    plan = propose(config, path, c0, low, high, t, i, key)
+    state = _hold(env, state, env.commands(plan.tried), config.settle_frames)
+    seen = env.observe(state) + config.pixel_noise * jax.random.normal(trial_keys(key)[2], (2,))
+    t, row = judge(config, path, c0, t, plan, i, seen)
+    return (state, t), row
 
 
 def _babbler(env: menv.Env, config: BabbleConfig):
@@ -232,11 +273,9 @@ def _babbler(env: menv.Env, config: BabbleConfig):
     def one(key, path):
         k_start, k_loop = jax.random.split(key)
         c0 = jax.random.uniform(k_start, (k,), jnp.float32, low, high)
-        t0 = _Trail(menv.State(data0, jnp.zeros((m.nu,), jnp.float32)), c0, jnp.zeros(2), jnp.int32(0), jnp.int32(0),
-                    jnp.int32(0), jnp.zeros(2), jnp.bool_(False), jnp.int32(0), jnp.float32(1.0), jnp.zeros((k,), jnp.float32),
-                    jnp.int32(0))
+        s0 = menv.State(data0, jnp.zeros((m.nu,), jnp.float32))
         xs = (jnp.arange(n_total), jax.random.split(k_loop, n_total))
-        t, log = jax.lax.scan(functools.partial(_trial, env, config, path, c0, low, high), t0, xs)
+        (_, t), log = jax.lax.scan(functools.partial(_trial, env, config, path, c0, low, high), (s0, start_trail(c0)), xs)
         return log, t.done, t.used, t.m0, t.n_app, t.entry
 
     return jax.jit(jax.vmap(one, in_axes=(0, None)))
