@@ -22,6 +22,7 @@ COMMAND_MODULES = (
     "cpgjax.bench.cli",
     "cpgjax.network.cli",
     "cpgjax.rig.cli",
+    "cpgjax.live.cli",
 )
 
 

@@ -104,12 +104,18 @@ def _free_centre(p: np.ndarray, region, config: MentorConfig) -> tuple[np.ndarra
     return grid[ok][int(np.argmax(score[ok]))], float(sizes[ok][int(np.argmax(score[ok]))]), size
 
 
+def unit_path(loop) -> np.ndarray:
+    """``loop`` (y-up units) in image orientation (rows grow downwards), centred on its bounding box's
+    centre, its longer side 1: a path at centre c and size s is ``c + s * unit_path(loop)``."""
+    p = np.asarray(loop, np.float64) * np.array([1.0, -1.0])
+    p = p - (p.max(0) + p.min(0)) / 2
+    return p / np.max(p.max(0) - p.min(0))
+
+
 def place_path(loop, region, config: MentorConfig) -> np.ndarray:
     """Scale and move ``loop`` (y-up units) into pixel coordinates inside the
     ``region`` outline, ``config.margin`` px clear of its border."""
-    p = np.asarray(loop, np.float64) * np.array([1.0, -1.0])  # image rows grow downwards
-    p = p - (p.max(0) + p.min(0)) / 2
-    p = p / np.max(p.max(0) - p.min(0))  # unit longer side
+    p = unit_path(loop)
     if config.centre:
         c = np.asarray(config.centre, np.float64)
         if c.shape != (2,):

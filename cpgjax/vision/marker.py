@@ -11,6 +11,11 @@ Colours are compared by chromaticity (r, g, b)/(r + g + b) by default, so a
 marker in shade still matches a prototype taken in brighter light; ``space=
 "rgb"`` compares raw values.
 
+``position="centroid"`` takes the mean column and row of every pixel within
+``max_distance`` instead (the whole blob): the median of pixel indices moves
+in whole or half pixels, the blob's centroid follows the marker to about a
+tenth of one, which a live loop judging pixel-sized moves needs.
+
 "Not found" (None) is our addition, needed wherever the marker can be hidden:
 only candidates within ``max_distance`` of the prototype count, and fewer than
 ``min_pixels`` of them means the marker is not in the frame.
@@ -32,6 +37,7 @@ class Detector(NamedTuple):
     min_pixels: int = 30  # fewer candidates than this: not found
     space: str = "chroma"  # "chroma": rgb/(r+g+b), blind to brightness; "rgb": raw, 0..255
     min_brightness: float = 60.0  # r+g+b below this is too dark to have a colour (chroma only)
+    position: str = "median"  # "median" of the top candidates (the seed's); "centroid": mean of every pixel within max_distance
 
 
 def _colour(rgb, det: Detector):
@@ -70,6 +76,8 @@ def detect(frame, prototype) -> tuple[float, float] | None:
         raise InputError(f"frame has shape {img.shape}: expected an RGB image [H, W, 3]")
     if det.space not in ("chroma", "rgb"):
         raise InputError(f"detector colour space {det.space!r} is unknown: use 'chroma' or 'rgb'")
+    if det.position not in ("median", "centroid"):
+        raise InputError(f"detector position {det.position!r} is unknown: use 'median' or 'centroid'")
     flat = img.reshape(-1, 3).astype(np.float32)
     proto = _colour(det.prototype.astype(np.float32)[None], det)[0]
     dist = np.sum((_colour(flat, det) - proto) ** 2, axis=1)
@@ -82,6 +90,10 @@ def detect(frame, prototype) -> tuple[float, float] | None:
     idx = np.flatnonzero(dist <= min(kth, det.max_distance**2))
     if idx.size < det.min_pixels:
         return None
+    if det.position == "centroid":
+        idx = np.flatnonzero(dist <= det.max_distance**2)
+        rows, cols = np.divmod(idx, img.shape[1])
+        return float(cols.mean()), float(rows.mean())
     rows, cols = np.divmod(idx, img.shape[1])
     return float(np.median(cols)), float(np.median(rows))
 
