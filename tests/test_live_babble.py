@@ -5,6 +5,7 @@ replays to) with no rig. Slow: the real rig (pty serial bytes, the MJPEG stream 
 OpenCV, real files, a real subprocess killed with SIGKILL) and each stop path."""
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -157,3 +158,198 @@ def test_a_log_of_another_seed_or_with_a_gap_is_refused():
         tr.replay(_live(seed=2), recs)
     with pytest.raises(InputError, match="index 6, expected 5"):
         tr.replay(live, recs[:5] + recs[6:])
+
+
+# ---------------------------------------------------------------- bad input (no rig)
+
+
+@pytest.fixture
+def calibration(tmp_path):
+    from cpgjax.rig import servos as rs  # the rig's calibration writer (MuJoCo's env config with it)
+
+    smap = rs.ServoMap(1000.0, 2000.0, 0.25, 0.02, 8)
+    path = tmp_path / "servos.toml"
+    path.write_text(rs.calibration_text(smap, (0, 1), rs.menv.default_config(), lambda s: ((0.0, 0.13), (0.0, 0.25))[s]))
+    return str(path)
+
+
+@pytest.mark.parametrize("extra, message", [
+    ([], "give --out DIR for a new run or --resume DIR"),
+    (["--out", "{tmp}/a", "--resume", "{tmp}/b"], "give --out DIR for a new run or --resume DIR"),
+    (["--resume", "{tmp}"], "no babble.jsonl there"),
+    (["--out", "{tmp}/o", "--trials", "0"], "--trials must be at least 1"),
+    (["--out", "{tmp}/o", "--centre", "1"], "--centre '1' is not U,V"),
+    (["--out", "{tmp}/o", "--camera", "{tmp}/none.mp4"], "no such video file"),
+    (["--out", "{tmp}/o", "--device", "dynamixel:/dev/null"], "is a maestro calibration"),
+    (["--out", "{tmp}/o", "--path", "{tmp}/servos.toml"], "not available|unknown|shape"),
+    (["--resume", "{tmp}", "--seed", "3"], "--resume takes the path and the seed from the log"),
+])
+def test_bad_input_is_one_line_and_exit_2(tmp_path, calibration, capsys, extra, message):
+    argv = ["babble", "--device", "maestro:/dev/null", "--calibration", calibration, "--camera", "http://127.0.0.1:9/x.mjpg"]
+    argv += [a.format(tmp=tmp_path) for a in extra]
+    # later options win: --camera / --device given again in `extra` replace the ones above
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("cpgjax: error: "), err
+    assert re.search(message, err), err
+
+
+def test_a_folder_with_files_is_not_babbled_into(tmp_path, calibration, capsys):
+    (tmp_path / "o").mkdir()
+    (tmp_path / "o" / "notes.txt").write_text("mine")
+    argv = ["babble", "--device", "maestro:/dev/null", "--calibration", calibration, "--camera", "0", "--out", str(tmp_path / "o")]
+    assert cli.main(argv) == 2
+    assert "is not empty" in capsys.readouterr().err and (tmp_path / "o" / "notes.txt").read_text() == "mine"
+
+
+# ---------------------------------------------------------------- on the rig
+
+
+def _rig(**kw):
+    from cpgjax.rig import config as rc  # the rig (MuJoCo, its renderer, the pty) only for the slow lane
+    from cpgjax.rig.rig import Rig  # the rig (MuJoCo, its renderer, the pty) only for the slow lane
+
+    return Rig(rc.default_config(**{"time_factor": 2.0, "fps": 15.0, **kw}))
+
+
+def _babble(r, *args):
+    argv = [sys.executable, "-m", "cpgjax.cli", "babble", "--device", r.device, "--calibration", r.calibration_path,
+            "--camera", r.url, *args]
+    return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _records(out):
+    path = os.path.join(out, record.LOG_NAME)
+    return record.read(out).records if os.path.exists(path) else []
+
+
+def _wait_records(p, out, n, timeout=60.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        recs = _records(out)
+        if len(recs) >= n:
+            return recs
+        assert p.poll() is None, p.communicate()[1]
+        time.sleep(0.1)
+    raise AssertionError(f"fewer than {n} records in {timeout} s")
+
+
+def _ended(p, timeout=30.0):
+    try:
+        _, err = p.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        raise AssertionError("babble hung after the fault") from None
+    assert "Traceback" not in err, err
+    return p.returncode, err.strip().splitlines()[-1]
+
+
+@pytest.mark.slow
+def test_kill_9_then_resume_loses_and_doubles_nothing_and_sigterm_rests(tmp_path):
+    out = str(tmp_path / "run")
+    with _rig() as r:
+        p = _babble(r, "--out", out, "--quiet")
+        _wait_records(p, out, 6)
+        p.send_signal(signal.SIGKILL)
+        p.wait(10)
+        before = open(os.path.join(out, record.LOG_NAME), "rb").read()
+        n0 = len(record.parse(before).records)
+        q = _babble(r, "--resume", out, "--quiet")
+        _wait_records(q, out, n0 + 4)
+        q.send_signal(signal.SIGTERM)
+        code, line = _ended(q)
+        assert code == 143 and "stopped by SIGTERM; ramped to rest and released 2 servo(s)" in line, line
+        assert r.maestro.released
+    after = open(os.path.join(out, record.LOG_NAME), "rb").read()
+    data = record.parse(after)
+    good = record.parse(before).good_bytes
+    assert after[:good] == before[:good]  # every pair logged before the kill is still there, unchanged
+    assert [x["i"] for x in data.records] == list(range(len(data.records)))  # none lost, none doubled
+    assert {x["session"] for x in data.records[:n0]} == {1} and {x["session"] for x in data.records[n0:]} == {2}
+    # The resumed trials are the ones the uninterrupted rule proposes: the whole log replays.
+    live = tr.make(bab.BabbleConfig(**data.header["config"]), data.header["path"], data.header["low"], data.header["high"],
+                   data.header["seed"])
+    tr.replay(live, data.records)
+    assert os.path.exists(os.path.join(out, "preview-1.avi")) and os.path.exists(os.path.join(out, "preview-2.avi"))
+
+
+@pytest.mark.slow
+def test_a_covered_marker_is_waited_out_and_a_dropped_camera_stops_safely(tmp_path):
+    out = str(tmp_path / "run")
+    with _rig() as r:
+        p = _babble(r, "--out", out, "--quiet")
+        n0 = len(_wait_records(p, out, 3))
+        t_cover = time.time()
+        r.cover_marker(2.0)
+        _wait_records(p, out, n0 + 3, timeout=30)
+        during = [x for x in _records(out) if t_cover + 0.5 < x["t"] < t_cover + 2.0]
+        assert during == [] and p.poll() is None  # waited, not judged blind, not stopped
+        r.drop_camera()
+        code, line = _ended(p)
+        assert r.maestro.released
+    assert code == 1 and line.startswith("cpgjax: babble camera lost") and "ramped to rest and released 2 servo(s)" in line, line
+    assert json.load(open(os.path.join(out, "report.json")))["exit_status"] == 1
+
+
+@pytest.mark.slow
+def test_a_vanished_port_stops_at_once_with_one_line(tmp_path):
+    out = str(tmp_path / "run")
+    with _rig() as r:
+        p = _babble(r, "--out", out, "--quiet")
+        _wait_records(p, out, 2)
+        r.vanish_port()
+        code, line = _ended(p, 20)
+    assert code == 1 and "serial port lost" in line and "device-side timeout" in line, line
+
+
+@pytest.mark.slow
+def test_a_marker_hidden_past_its_timeout_stops_safely(tmp_path):
+    out = str(tmp_path / "run")
+    with _rig() as r:
+        p = _babble(r, "--out", out, "--quiet", "--marker-timeout", "1.5")
+        _wait_records(p, out, 2)
+        r.cover_marker(8.0)
+        code, line = _ended(p, 20)
+        assert r.maestro.released
+    assert code == 1 and "marker not seen for 1.5 s" in line and "ramped to rest and released 2 servo(s)" in line, line
+
+
+@pytest.mark.slow
+def test_a_short_path_is_swept_the_inverse_saved_and_reprojected_on_the_rig(tmp_path):
+    """A small ellipse beside where seed 2's random start puts the palm (a start with both strings
+    taut: the picture answers every move), at 4x: Table I to the end, then the inverse model (the
+    file `cpgjax imitate` loads) commanded along the path, as the camera sees it."""
+    from cpgjax.hardware import calibration as calib
+    from cpgjax.hardware.cli import open_port  # pyserial with it
+    from cpgjax.hardware.stream_stop import Stop
+    from cpgjax.imitation import inverse
+    from cpgjax.live import servos as sv
+    import cv2  # OpenCV reads the preview back
+
+    out = str(tmp_path / "run")
+    with _rig(time_factor=4.0) as r:
+        cal = calib.load(r.calibration_path)
+        low, high = sv.joint_limits(cal)
+        c0 = tr.make(bab.BabbleConfig(), np.zeros((3, 2)), low, high, 2).c0
+        with open_port(r.pty_path, 115200) as port:
+            s = sv.Servos(cal, port, Stop())
+            s.start()
+            s.move(c0)
+            time.sleep(1.0)
+            u, v = r.marker_uv()
+            s.release()
+        p = _babble(r, "--out", out, "--quiet", "--seed", "2", "--path", "ellipse", "--size", "8", "--centre", f"{u - 4:.1f},{v - 3:.1f}",
+                    "--trials", "200", "--inverse-steps", "800", "--settle-window", "0.25", "--settle-dead", "0.25",
+                    "--camera-timeout", "10")
+        code, line = _ended(p, 150)
+    assert code == 0 and line.startswith("cpgjax: babble done: path swept in"), line
+    rep = json.load(open(os.path.join(out, "report.json")))
+    assert rep["swept"] and rep["reprojection_points"] >= 5 and rep["reprojection_px"] < 1.0, rep
+    inv = inverse.load_inverse(os.path.join(out, "inverse.npz"))
+    cmds = bab.predict(inv, np.asarray(record.read(out).header["path"]))
+    assert cmds.shape[1] == 2 and np.all(np.isfinite(cmds))
+    recs = record.read(out).records
+    assert sum(x["kind"] == "reproject" for x in recs) == rep["reprojection_points"]
+    cap = cv2.VideoCapture(os.path.join(out, "preview-1.avi"))
+    ok, frame = cap.read()
+    assert ok and frame.shape == (480, 640, 3) and cap.get(cv2.CAP_PROP_FRAME_COUNT) > 50

@@ -56,7 +56,9 @@ def register(subparsers) -> None:
     p.add_argument("--marker-samples", default=None, help=".npy/.csv [N, 3] RGB 0..255 samples of the marker under your light "
                                                           "(the prototype is their median; overrides --marker-rgb)")
     p.add_argument("--settle-tol", default="0.5", help="px: successive marker positions this close count as settled (default 0.5)")
-    p.add_argument("--settle-frames", default="4", help="successive frames that must agree (default 4)")
+    p.add_argument("--settle-window", default="0.5", help="s of successive frames that must agree (default 0.5, at least 4 frames)")
+    p.add_argument("--settle-dead", default="0.35", help="s after a move before a frame counts: the servo's and camera's latency "
+                                                        "(default 0.35)")
     p.add_argument("--settle-timeout", default="4", help="s after a move: judge the latest reading anyway (default 4)")
     p.add_argument("--marker-timeout", default="5", help="s without the marker before babbling stops (default 5)")
     p.add_argument("--camera-timeout", default="3", help="s without a frame: the camera is lost (default 3)")
@@ -77,8 +79,8 @@ def request(args):
     if resume and any(v is not None for v in (args.path, args.centre, args.size, args.seed)):
         raise InputError("--resume takes the path and the seed from the log: drop --path, --centre, --size and --seed")
     proto = _prototype(args, parse_rgb)
-    s = settle.SettleConfig(tol=positive("--settle-tol")(args.settle_tol), frames=_count("--settle-frames")(args.settle_frames),
-                            timeout=positive("--settle-timeout")(args.settle_timeout))
+    s = settle.SettleConfig(tol=positive("--settle-tol")(args.settle_tol), window=positive("--settle-window")(args.settle_window),
+                            dead=positive("--settle-dead")(args.settle_dead), timeout=positive("--settle-timeout")(args.settle_timeout))
     settings = run.Settings(settle=s, marker_timeout=positive("--marker-timeout")(args.marker_timeout),
                             inverse_steps=_count("--inverse-steps")(args.inverse_steps), progress_every=0.0 if args.quiet else 10.0)
     config = bab.BabbleConfig(start_trials=1, trials=_count("--trials")(args.trials))

@@ -9,6 +9,9 @@ import threading
 import numpy as np
 
 
+QUALITY = 50  # JPEG quality of the preview's frames: ~4 MB a minute at VGA, 15 fps
+
+
 class Preview:
     def __init__(self, path: str, fps: float, path_px):
         self.file, self.fps = path, float(fps)
@@ -27,6 +30,7 @@ class Preview:
                 return
             if self.writer is None:
                 self.writer = cv2.VideoWriter(self.file, cv2.VideoWriter_fourcc(*"MJPG"), self.fps, frame.size)
+                self.writer.set(cv2.VIDEOWRITER_PROP_QUALITY, QUALITY)
             img = bgr.copy()
             cv2.polylines(img, [self.path_px], True, (160, 160, 160), 1, cv2.LINE_AA)
             trail = list(self.trail)

@@ -79,6 +79,7 @@ class Session:
         self.n_new = 0
         self.t_say = time.monotonic()
         self.unsettled = 0
+        self.trail = None  # the trail so far (the report says how far babbling got, also after a stop)
 
     # ------------------------------------------------------------ seeing
 
@@ -126,6 +127,7 @@ class Session:
         """Table I until the last goal is met or the budget is spent: (trail, rows)."""
         live = self.live
         t, rows = tr.replay(live, self.trials, record.LOG_NAME)
+        self.trail = t
         if self.preview is not None:
             self.preview.trail.extend(r["uv"] for r, row in zip(self.trials, rows) if row[4])
         i = len(self.trials)
@@ -138,6 +140,7 @@ class Session:
             v = self.measure(np.asarray(plan.tried, np.float64))
             self.trials.append(self._append("trial", i, plan.tried, v))
             t, row = tr.judge(live, t, plan, i, v.uv)
+            self.trail = t
             rows.append(row)
             if self.preview is not None and row[4]:
                 self.preview.trail.append(v.uv.tolist())
@@ -185,7 +188,6 @@ class Session:
         try:
             self.servos.start()
             t, rows = self.babble()
-            report.update(self._babble_report(t))
             if not bool(t.done):
                 raise Halt(f"the path was not swept within {self.live.config.trials} trials ({int(t.j)} of "
                            f"{int(t.n_app) + len(self.live.path)} goals met): --resume {self.out} --trials N with a larger N goes on")
@@ -199,6 +201,8 @@ class Session:
                              f"path's size (mean {report['reprojection_px']:.2f} px); {self._ended(rested, released)}")
         except (Halt, Stopped, PortDead, Fault, Exception, KeyboardInterrupt) as e:
             code, line = self._stopped(e)
+        if self.trail is not None:
+            report.update(self._babble_report(self.trail))
         report.update(self._session_report(code, line))
         self._write_report(report)
         return Outcome(code, line, report)

@@ -22,6 +22,9 @@ from cpgjax.hardware.stream_start import Stopped, handshake, transact
 from cpgjax.hardware.stream_stop import Stop, ramp_to_rest, sleep_until, slew, target_packet
 
 MOVE_RATE = 50.0  # target packets per second while a move runs
+# s the per-trial health query may wait for its answer: babbling is in no hurry between trials, and a
+# busy host (or an emulated controller on one) can answer later than the stream's reply_timeout.
+HEALTH_TIMEOUT_S = 1.0
 
 
 def joint_limits(cal: calib.Calibration) -> tuple[np.ndarray, np.ndarray]:
@@ -73,7 +76,7 @@ class Servos:
         """One health query and its answer (Maestro Get Errors, DYNAMIXEL Hardware Error Status)."""
         req = self.bus.poll(self.polls)
         self.polls += 1
-        reply = transact(self.port, req, self.collector, self.cal.reply_timeout, self.stop)
+        reply = transact(self.port, req, self.collector, max(self.cal.reply_timeout, HEALTH_TIMEOUT_S), self.stop)
         if reply is not None:
             fault = self.bus.check(req, reply)
             if fault:
