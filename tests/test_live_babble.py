@@ -115,37 +115,38 @@ def _world(cmd):
 
 def _live(trials=600, seed=1):
     th = np.linspace(0, 2 * np.pi, 40, endpoint=False)
-    path = bab.resample_closed(np.stack([440 + 15 * np.cos(th), 180 + 10 * np.sin(th)], 1), 4.0)
+    path = bab.resample_closed(np.stack([445 + 15 * np.cos(th), 200 + 10 * np.sin(th)], 1), 4.0)
     return tr.make(bab.BabbleConfig(start_trials=1, trials=trials), path, np.zeros(2), np.array([0.13, 0.25]), seed)
 
 
-def _babble(live, t, i, n, records):
+def _babble(live, t, i, n, records, rows=None):
     for _ in range(n):
         if tr.finished(live, t, i):
             break
         plan = tr.propose(live, t, i)
         seen = _world(np.asarray(plan.tried, np.float64))
         records.append({"kind": "trial", "i": i, "cmd": [float(x) for x in np.asarray(plan.tried)], "uv": seen.tolist()})
-        t, _ = tr.judge(live, t, plan, i, seen)
+        t, row = tr.judge(live, t, plan, i, seen)
+        if rows is not None:
+            rows.append(row)
         i += 1
     return t, i
 
 
 def test_live_table_one_sweeps_a_path_and_a_replayed_log_goes_on_identically():
     live = _live()
-    whole: list = []
-    t_all, n_all = _babble(live, tr.start(live), 0, 10_000, whole)
+    whole, rows_all = [], []
+    t_all, n_all = _babble(live, tr.start(live), 0, 10_000, whole, rows_all)
     assert bool(t_all.done) and n_all < 600  # the path swept within the budget
-    # Killed after 57 trials: the replay of what was logged continues exactly as the uninterrupted run.
-    part = whole[:57]
+    # Killed after 37 trials: the replay of what was logged continues exactly as the uninterrupted run.
+    part = whole[:37]
     t, rows = tr.replay(live, part)
-    assert len(rows) == 57
+    assert len(rows) == 37 and all(np.array_equal(a, b) for r1, r2 in zip(rows, rows_all) for a, b in zip(r1, r2))
     rest: list = []
-    t_res, n_res = _babble(live, t, 57, 10_000, rest)
+    t_res, n_res = _babble(live, t, 37, 10_000, rest)
     assert part + rest == whole and n_res == n_all and bool(t_res.done)
     # Its training pairs are those of babbling.interesting on the one-trail log, all on the path.
-    t2, rows2 = tr.replay(live, whole)
-    x, y = bab.interesting(tr.babble_log(live, t2, rows2), 0)
+    x, y = bab.interesting(tr.babble_log(live, t_all, rows_all), 0)
     assert len(x) >= 8 and np.allclose(np.array([_world(c) for c in y]), x)
     assert np.min(np.linalg.norm(x[:, None] - live.path[None], axis=-1), axis=1).max() < 3.0
 
@@ -212,7 +213,7 @@ def _rig(**kw):
     return Rig(rc.default_config(**{"time_factor": 2.0, "fps": 15.0, **kw}))
 
 
-def _babble(r, *args):
+def _spawn(r, *args):
     argv = [sys.executable, "-m", "cpgjax.cli", "babble", "--device", r.device, "--calibration", r.calibration_path,
             "--camera", r.url, *args]
     return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -248,13 +249,13 @@ def _ended(p, timeout=30.0):
 def test_kill_9_then_resume_loses_and_doubles_nothing_and_sigterm_rests(tmp_path):
     out = str(tmp_path / "run")
     with _rig() as r:
-        p = _babble(r, "--out", out, "--quiet")
+        p = _spawn(r, "--out", out, "--quiet")
         _wait_records(p, out, 6)
         p.send_signal(signal.SIGKILL)
         p.wait(10)
         before = open(os.path.join(out, record.LOG_NAME), "rb").read()
         n0 = len(record.parse(before).records)
-        q = _babble(r, "--resume", out, "--quiet")
+        q = _spawn(r, "--resume", out, "--quiet")
         _wait_records(q, out, n0 + 4)
         q.send_signal(signal.SIGTERM)
         code, line = _ended(q)
@@ -270,14 +271,18 @@ def test_kill_9_then_resume_loses_and_doubles_nothing_and_sigterm_rests(tmp_path
     live = tr.make(bab.BabbleConfig(**data.header["config"]), data.header["path"], data.header["low"], data.header["high"],
                    data.header["seed"])
     tr.replay(live, data.records)
-    assert os.path.exists(os.path.join(out, "preview-1.avi")) and os.path.exists(os.path.join(out, "preview-2.avi"))
+    import cv2  # OpenCV reads the previews back
+
+    for name in ("preview-1.avi", "preview-2.avi"):  # the killed session's preview plays too
+        cap = cv2.VideoCapture(os.path.join(out, name))
+        assert cap.read()[0], name
 
 
 @pytest.mark.slow
 def test_a_covered_marker_is_waited_out_and_a_dropped_camera_stops_safely(tmp_path):
     out = str(tmp_path / "run")
     with _rig() as r:
-        p = _babble(r, "--out", out, "--quiet")
+        p = _spawn(r, "--out", out, "--quiet")
         n0 = len(_wait_records(p, out, 3))
         t_cover = time.time()
         r.cover_marker(2.0)
@@ -295,7 +300,7 @@ def test_a_covered_marker_is_waited_out_and_a_dropped_camera_stops_safely(tmp_pa
 def test_a_vanished_port_stops_at_once_with_one_line(tmp_path):
     out = str(tmp_path / "run")
     with _rig() as r:
-        p = _babble(r, "--out", out, "--quiet")
+        p = _spawn(r, "--out", out, "--quiet")
         _wait_records(p, out, 2)
         r.vanish_port()
         code, line = _ended(p, 20)
@@ -306,7 +311,7 @@ def test_a_vanished_port_stops_at_once_with_one_line(tmp_path):
 def test_a_marker_hidden_past_its_timeout_stops_safely(tmp_path):
     out = str(tmp_path / "run")
     with _rig() as r:
-        p = _babble(r, "--out", out, "--quiet", "--marker-timeout", "1.5")
+        p = _spawn(r, "--out", out, "--quiet", "--marker-timeout", "1.5")
         _wait_records(p, out, 2)
         r.cover_marker(8.0)
         code, line = _ended(p, 20)
@@ -338,7 +343,7 @@ def test_a_short_path_is_swept_the_inverse_saved_and_reprojected_on_the_rig(tmp_
             time.sleep(1.0)
             u, v = r.marker_uv()
             s.release()
-        p = _babble(r, "--out", out, "--quiet", "--seed", "2", "--path", "ellipse", "--size", "8", "--centre", f"{u - 4:.1f},{v - 3:.1f}",
+        p = _spawn(r, "--out", out, "--quiet", "--seed", "2", "--path", "ellipse", "--size", "8", "--centre", f"{u - 4:.1f},{v - 3:.1f}",
                     "--trials", "200", "--inverse-steps", "800", "--settle-window", "0.25", "--settle-dead", "0.25",
                     "--camera-timeout", "10")
         code, line = _ended(p, 150)
