@@ -358,3 +358,42 @@ def test_a_short_path_is_swept_the_inverse_saved_and_reprojected_on_the_rig(tmp_
     cap = cv2.VideoCapture(os.path.join(out, "preview-1.avi"))
     ok, frame = cap.read()
     assert ok and frame.shape == (480, 640, 3) and cap.get(cv2.CAP_PROP_FRAME_COUNT) > 50
+
+
+def test_the_servo_side_on_a_dynamixel_bus_moves_holds_rests_and_releases():
+    """The babbling's servo side over the DYNAMIXEL emulator's pty: the handshake, a slewed move, the
+    command held through a settle wait longer than the Bus Watchdog, the health query, rest, torque off."""
+    import tomllib
+
+    from cpgjax.hardware import calibration as calib
+    from cpgjax.hardware import emulator
+    from cpgjax.hardware.cli import open_port  # pyserial with it
+    from cpgjax.hardware.stream_stop import Stop
+    from cpgjax.live import servos as sv
+
+    servo = """
+[[servo]]
+joint = {j}
+id = {i}
+joint_range = [-1.0, 1.0]
+position_range = [1024, 3072]
+limits = [-0.6, 0.6]
+rest = 0.0
+max_speed = 4.0
+"""
+    cal = calib.parse(tomllib.loads('[controller]\nkind = "dynamixel"\nwatchdog = 0.1\n' + servo.format(j=0, i=1)
+                                    + servo.format(j=1, i=2)), "test")
+    assert [x.tolist() for x in sv.joint_limits(cal)] == [[-0.6, -0.6], [0.6, 0.6]]
+    with emulator.DynamixelEmulator(ids=(1, 2), max_counts_per_s=None) as dev, open_port(dev.port, 57600) as port:
+        s = sv.Servos(cal, port, Stop())
+        s.start()
+        s.move([0.5, -0.9])  # the second joint clamped into its limits
+        t_end = time.monotonic() + 0.35  # 3.5 watchdog periods, as a settle wait is
+        while time.monotonic() < t_end:
+            s.hold()
+            time.sleep(0.01)
+        s.check()  # no Bus Watchdog error: the held command kept the bus alive
+        assert dev.state()["goal"] == {1: 2560, 2: 1434}
+        assert s.rest() is True and s.release()
+        time.sleep(0.05)
+        assert dev.state()["goal"] == {1: 2048, 2: 2048} and dev.released

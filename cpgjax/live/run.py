@@ -93,7 +93,8 @@ class Session:
         t_seen = time.monotonic()
         while True:
             self._check()
-            f = self.camera.next(self.seq, 0.05)
+            self.servos.hold()
+            f = self.camera.next(self.seq, 0.03)
             if f is None:
                 if self.camera.lost is not None:
                     raise Halt(f"camera lost: {self.camera.lost}")

@@ -22,6 +22,9 @@ from cpgjax.hardware.stream_start import Stopped, handshake, transact
 from cpgjax.hardware.stream_stop import Stop, ramp_to_rest, sleep_until, slew, target_packet
 
 MOVE_RATE = 50.0  # target packets per second while a move runs
+# s between target packets while the picture settles: the held command is sent again this often, so a
+# device-side timeout (Maestro serial timeout, DYNAMIXEL Bus Watchdog, ~0.1 s) never fires mid-trial.
+HOLD_EVERY_S = 0.04
 # s the per-trial health query may wait for its answer: babbling is in no hurry between trials, and a
 # busy host (or an emulated controller on one) can answer later than the stream's reply_timeout.
 HEALTH_TIMEOUT_S = 1.0
@@ -51,6 +54,7 @@ class Servos:
         self.collector = self.bus.collector()
         self.polls = 0
         self.moved = False  # a target went out: there is something to ramp and release
+        self.t_write = None  # clock() of the last target packet
 
     def start(self) -> None:
         """The handshake; the first move starts from where the servos are (if the controller says)."""
@@ -64,13 +68,21 @@ class Servos:
         deadline = self.clock()
         while True:
             self.q = slew(self.q, target, self.t.max_speed * self.T)
-            write(self.port, target_packet(self.bus, self.cal, self.t, self.q))
-            self.moved = True
+            self._send()
             if np.allclose(self.q, target, rtol=0, atol=1e-12):
                 return
             deadline += self.T
             if sleep_until(deadline, self.cfg.spin, self.clock, lambda: self.stop.reason is not None):
                 raise Stopped()
+
+    def _send(self) -> None:
+        write(self.port, target_packet(self.bus, self.cal, self.t, self.q))
+        self.moved, self.t_write = True, self.clock()
+
+    def hold(self) -> None:
+        """Send the held command again if ``HOLD_EVERY_S`` has passed since the last packet (a keep-alive)."""
+        if self.moved and self.clock() - self.t_write >= HOLD_EVERY_S:
+            self._send()
 
     def check(self) -> None:
         """One health query and its answer (Maestro Get Errors, DYNAMIXEL Hardware Error Status)."""
