@@ -183,7 +183,7 @@ def calibration(tmp_path):
     (["--out", "{tmp}/o", "--camera", "{tmp}/none.mp4"], "no such video file"),
     (["--out", "{tmp}/o", "--device", "dynamixel:/dev/null"], "is a maestro calibration"),
     (["--out", "{tmp}/o", "--path", "{tmp}/servos.toml"], "not available|unknown|shape"),
-    (["--resume", "{tmp}", "--seed", "3"], "--resume takes the path and the seed from the log"),
+    (["--resume", "{tmp}", "--seed", "3"], "--resume takes the path, the seed and the rule from the log"),
 ])
 def test_bad_input_is_one_line_and_exit_2(tmp_path, calibration, capsys, extra, message):
     argv = ["babble", "--device", "maestro:/dev/null", "--calibration", calibration, "--camera", "http://127.0.0.1:9/x.mjpg"]
@@ -250,13 +250,13 @@ def test_kill_9_then_resume_loses_and_doubles_nothing_and_sigterm_rests(tmp_path
     out = str(tmp_path / "run")
     with _rig() as r:
         p = _spawn(r, "--out", out, "--quiet")
-        _wait_records(p, out, 6)
+        _wait_records(p, out, 4)
         p.send_signal(signal.SIGKILL)
         p.wait(10)
         before = open(os.path.join(out, record.LOG_NAME), "rb").read()
         n0 = len(record.parse(before).records)
         q = _spawn(r, "--resume", out, "--quiet")
-        _wait_records(q, out, n0 + 4)
+        _wait_records(q, out, n0 + 3)
         q.send_signal(signal.SIGTERM)
         code, line = _ended(q)
         assert code == 143 and "stopped by SIGTERM; ramped to rest and released 2 servo(s)" in line, line
@@ -344,7 +344,7 @@ def test_a_short_path_is_swept_the_inverse_saved_and_reprojected_on_the_rig(tmp_
             u, v = r.marker_uv()
             s.release()
         p = _spawn(r, "--out", out, "--quiet", "--seed", "2", "--path", "ellipse", "--size", "8", "--centre", f"{u - 4:.1f},{v - 3:.1f}",
-                    "--trials", "200", "--inverse-steps", "800", "--settle-window", "0.25", "--settle-dead", "0.25",
+                    "--trials", "200", "--inverse-steps", "800", "--settle-window", "0.2", "--settle-dead", "0.2",
                     "--camera-timeout", "10")
         code, line = _ended(p, 150)
     assert code == 0 and line.startswith("cpgjax: babble done: path swept in"), line

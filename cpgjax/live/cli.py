@@ -62,6 +62,8 @@ def register(subparsers) -> None:
     p.add_argument("--settle-timeout", default="4", help="s after a move: judge the latest reading anyway (default 4)")
     p.add_argument("--marker-timeout", default="5", help="s without the marker before babbling stops (default 5)")
     p.add_argument("--camera-timeout", default="3", help="s without a frame: the camera is lost (default 3)")
+    p.add_argument("--neutral", default=None, help="px: a move that changes the reading less is kept (a slack string reeled in; "
+                                                   "default 0.05, for a noiseless picture: raise it to your camera's noise)")
     p.add_argument("--inverse-steps", default="3000", help="training steps of the inverse MLP (default 3000)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=_babble)
@@ -76,14 +78,17 @@ def request(args):
     if bool(args.out) == bool(args.resume) and not (args.out and args.resume and args.out == args.resume):
         raise InputError("give --out DIR for a new run or --resume DIR to go on with one")
     resume = bool(args.resume)
-    if resume and any(v is not None for v in (args.path, args.centre, args.size, args.seed)):
-        raise InputError("--resume takes the path and the seed from the log: drop --path, --centre, --size and --seed")
+    if resume and any(v is not None for v in (args.path, args.centre, args.size, args.seed, args.neutral)):
+        raise InputError("--resume takes the path, the seed and the rule from the log: drop --path, --centre, --size, --seed "
+                         "and --neutral")
     proto = _prototype(args, parse_rgb)
     s = settle.SettleConfig(tol=positive("--settle-tol")(args.settle_tol), window=positive("--settle-window")(args.settle_window),
                             dead=positive("--settle-dead")(args.settle_dead), timeout=positive("--settle-timeout")(args.settle_timeout))
     settings = run.Settings(settle=s, marker_timeout=positive("--marker-timeout")(args.marker_timeout),
                             inverse_steps=_count("--inverse-steps")(args.inverse_steps), progress_every=0.0 if args.quiet else 10.0)
     config = bab.BabbleConfig(start_trials=1, trials=_count("--trials")(args.trials))
+    if args.neutral is not None:
+        config = config._replace(neutral=positive("--neutral")(args.neutral))
     return babble.Request(parse_device(args.device), args.calibration, args.camera, args.resume or args.out, resume,
                           args.path or "heart", _pair("--centre")(args.centre) if args.centre else None,
                           positive("--size")(args.size) if args.size else None, 0 if args.seed is None else args.seed,
