@@ -397,3 +397,17 @@ max_speed = 4.0
         assert s.rest() is True and s.release()
         time.sleep(0.05)
         assert dev.state()["goal"] == {1: 2048, 2: 2048} and dev.released
+
+
+def test_resume_refuses_a_log_the_rule_does_not_replay_before_anything_opens(tmp_path, calibration, capsys):
+    live = _live()
+    (tmp_path / "run").mkdir()
+    a = record.create(str(tmp_path / "run"), {
+        "path": live.path.tolist(), "seed": 1, "config": live.config._asdict(), "low": [0.0, 0.0], "high": [0.13, 0.25]})
+    a.append({"kind": "trial", "i": 0, "cmd": [0.01, 0.02], "uv": [400.0, 200.0], "t": 0.0, "settled": True, "session": 1})
+    a.close()
+    argv = ["babble", "--device", "maestro:/dev/null", "--calibration", calibration, "--camera", "http://127.0.0.1:9/x.mjpg",
+            "--resume", str(tmp_path / "run")]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "trial 0 logged command [0.01, 0.02]" in err and "another version or seed" in err, err

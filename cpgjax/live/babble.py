@@ -140,6 +140,8 @@ def babble(req: Request, say=None) -> Outcome:
         seed, config, records, session, data = req.seed, req.config, [], 1, None
         header = header_of(req, path, low, high)
     live = tr.make(config, path, low, high, seed)
+    # A log this rule does not replay is refused here, before the camera and the port open.
+    replayed = tr.replay(live, [r for r in records if r.get("kind") == "trial"], os.path.join(req.out, record.LOG_NAME))
     detector = marker.Detector(np.asarray(req.prototype, np.float64), position="centroid")
 
     from cpgjax.hardware.cli import open_port  # pyserial with it
@@ -159,7 +161,7 @@ def babble(req: Request, say=None) -> Outcome:
         appender = record.create(req.out, header) if data is None else record.open_append(req.out, data)
         old = {sig: signal.signal(sig, lambda n, f: stop.request(signal.Signals(n).name)) for sig in (signal.SIGINT, signal.SIGTERM)}
         session_ = Session(req.out, live, sv.Servos(cal, port, stop), camera, appender, stop, records, session, req.settings,
-                           preview, **({} if say is None else {"say": say}))
+                           preview, replayed=replayed, **({} if say is None else {"say": say}))
         return session_.run()
     finally:
         for sig, h in old.items():

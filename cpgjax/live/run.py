@@ -68,7 +68,7 @@ def _say(line: str) -> None:
 
 class Session:
     def __init__(self, out_dir: str, live: tr.Live, servos, camera, appender: record.Appender, stop: Stop,
-                 records: list, session: int, settings: Settings, preview=None, say=_say):
+                 records: list, session: int, settings: Settings, preview=None, say=_say, replayed=None):
         self.out, self.live, self.servos, self.camera, self.log = out_dir, live, servos, camera, appender
         self.stop, self.s, self.preview, self.say = stop, settings, preview, say
         self.session = session
@@ -80,6 +80,7 @@ class Session:
         self.t_say = time.monotonic()
         self.unsettled = 0
         self.trail = None  # the trail so far (the report says how far babbling got, also after a stop)
+        self.replayed = replayed  # (trail, rows) of the logged trials, if the caller replayed them already
 
     # ------------------------------------------------------------ seeing
 
@@ -127,7 +128,8 @@ class Session:
     def babble(self):
         """Table I until the last goal is met or the budget is spent: (trail, rows)."""
         live = self.live
-        t, rows = tr.replay(live, self.trials, record.LOG_NAME)
+        t, rows = self.replayed if self.replayed is not None else tr.replay(live, self.trials, record.LOG_NAME)
+        rows = list(rows)
         self.trail = t
         if self.preview is not None:
             self.preview.trail.extend(r["uv"] for r, row in zip(self.trials, rows) if row[4])
