@@ -1,4 +1,4 @@
-"""The preview video: every frame the camera gave, with the desired path (grey),
+"""The preview video: every frame the camera gave, with the desired path (white),
 the trail of kept markers (green), the temporary goal (yellow) and the marker
 found in that frame (a red cross) drawn on it. Motion-JPEG in an AVI, written
 frame by frame, so a run cut short still leaves a video FFmpeg plays."""
@@ -32,7 +32,7 @@ class Preview:
                 self.writer = cv2.VideoWriter(self.file, cv2.VideoWriter_fourcc(*"MJPG"), self.fps, frame.size)
                 self.writer.set(cv2.VIDEOWRITER_PROP_QUALITY, QUALITY)
             img = bgr.copy()
-            cv2.polylines(img, [self.path_px], True, (160, 160, 160), 1, cv2.LINE_AA)
+            cv2.polylines(img, [self.path_px], True, (255, 255, 255), 1, cv2.LINE_AA)
             trail = list(self.trail)
             if len(trail) > 1:
                 cv2.polylines(img, [np.round(np.asarray(trail)).astype(np.int32).reshape(-1, 1, 2)], False, (0, 200, 0), 1, cv2.LINE_AA)
