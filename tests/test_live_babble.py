@@ -411,3 +411,28 @@ def test_resume_refuses_a_log_the_rule_does_not_replay_before_anything_opens(tmp
     assert cli.main(argv) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "trial 0 logged command [0.01, 0.02]" in err and "another version or seed" in err, err
+
+
+@pytest.mark.slow
+def test_a_controller_that_stops_answering_is_a_fault_after_a_few_tries_and_an_error_at_once(calibration, monkeypatch):
+    from cpgjax.hardware import calibration as calib
+    from cpgjax.hardware import emulator
+    from cpgjax.hardware import maestro as ms
+    from cpgjax.hardware.cli import open_port  # pyserial with it
+    from cpgjax.hardware.stream_port import Fault
+    from cpgjax.hardware.stream_stop import Stop
+    from cpgjax.live import servos as sv
+
+    monkeypatch.setattr(sv, "HEALTH_TIMEOUT_S", 0.05)
+    cal = calib.load(calibration)
+    with emulator.MaestroEmulator() as dev, open_port(dev.port, 115200) as port:
+        s = sv.Servos(cal, port, Stop())
+        s.start()
+        s.move([0.05, 0.1])
+        s.check()
+        dev.raise_error(ms.ERR_TIMEOUT)
+        with pytest.raises(Fault):  # the device says something is wrong: no second try
+            s.check()
+        dev.go_silent()
+        with pytest.raises(Fault, match="no answer to Get Errors in 3 tries of 0.25 s"):
+            s.check()

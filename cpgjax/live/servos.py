@@ -25,9 +25,10 @@ MOVE_RATE = 50.0  # target packets per second while a move runs
 # s between target packets while the picture settles: the held command is sent again this often, so a
 # device-side timeout (Maestro serial timeout, DYNAMIXEL Bus Watchdog, ~0.1 s) never fires mid-trial.
 HOLD_EVERY_S = 0.04
-# s the per-trial health query may wait for its answer: babbling is in no hurry between trials, and a
-# busy host (or an emulated controller on one) can answer later than the stream's reply_timeout.
+# s the handshake's and the per-trial health query's answers may take: babbling is in no hurry between
+# trials, and a busy host (or an emulated controller on one) can answer later than the stream's reply_timeout.
 HEALTH_TIMEOUT_S = 1.0
+HEALTH_TRIES = 3  # ... asked again before it counts as a fault (a starved emulator on a loaded host missed one)
 
 
 def joint_limits(cal: calib.Calibration) -> tuple[np.ndarray, np.ndarray]:
@@ -58,7 +59,7 @@ class Servos:
 
     def start(self) -> None:
         """The handshake; the first move starts from where the servos are (if the controller says)."""
-        present = handshake(self.port, self.bus, self.cal.reply_timeout, self.stop)
+        present = handshake(self.port, self.bus, max(self.cal.reply_timeout, HEALTH_TIMEOUT_S), self.stop)
         if present is not None:
             self.q = calib.clamp(self.t, calib.from_output(self.t, present))
 
@@ -85,10 +86,18 @@ class Servos:
             self._send()
 
     def check(self) -> None:
-        """One health query and its answer (Maestro Get Errors, DYNAMIXEL Hardware Error Status)."""
-        req = self.bus.poll(self.polls)
-        self.polls += 1
-        reply = transact(self.port, req, self.collector, max(self.cal.reply_timeout, HEALTH_TIMEOUT_S), self.stop)
+        """One health query and its answer (Maestro Get Errors, DYNAMIXEL Hardware Error Status), asked up to
+        ``HEALTH_TRIES`` times: a device that answers none of them is a ``Fault``."""
+        timeout = max(self.cal.reply_timeout, HEALTH_TIMEOUT_S)
+        for n in range(HEALTH_TRIES):
+            req = self.bus.poll(self.polls)
+            self.polls += 1
+            try:
+                reply = transact(self.port, req, self.collector, timeout, self.stop)
+                break
+            except Fault:
+                if n == HEALTH_TRIES - 1:
+                    raise Fault(f"no answer to {req.what} in {HEALTH_TRIES} tries of {timeout:g} s") from None
         if reply is not None:
             fault = self.bus.check(req, reply)
             if fault:
