@@ -305,8 +305,8 @@ def check_planar_simple(c: cyc.Cycle, name: str = "demo", n: int = 512):
         if proximity.is_turn(c.coef, phase_i, phase_j):
             raise InputError(
                 f"{name}: the averaged 2-D cycle makes a tiny loop at a sharp turn near phase {phase_i:.2f} rad "
-                f"({pt[0]:.4g}, {pt[1]:.4g}): its strokes there run closer than the recording's noise; cpgjax does not "
-                "yet round turns this sharp: record that turn a little wider or with less noise"
+                f"({pt[0]:.4g}, {pt[1]:.4g}): its strokes there run closer than the recording's noise and the fit's "
+                "rounding could not undo it: record that turn a little wider or with less noise"
             )
         raise InputError(
             f"{name}: the 2-D cycle crosses itself near ({pt[0]:.4g}, {pt[1]:.4g}); a self-crossing path cannot be "

@@ -149,11 +149,17 @@ def _smooth_below(w: np.ndarray, window: int) -> np.ndarray:
     return lo[idx].mean(1)
 
 
-def build(coef_norm: np.ndarray, *, n: int = 512, band: float = 0.12, alpha: float = 0.45, name: str = "demo") -> Band:
+def build(coef_norm: np.ndarray, *, n: int = 512, band: float = 0.12, alpha: float = 0.45, floor: float = 0.0,
+          name: str = "demo") -> Band:
     """Tabulate the band of the cycle given by normalised Fourier coefficients.
 
     band: largest half-width as a fraction of the cycle's size (bounding-box
-    diagonal); alpha: largest half-width as a fraction of the local reach.
+    diagonal); alpha: largest half-width as a fraction of the local reach;
+    floor: smallest half-width (fraction of the size) where a sharp turn
+    leaves less: there the margins may cut the turn's own tip, and the learned
+    cycle rounds it (``cpgjax.rounding``). With floor 0 a band narrower than
+    0.1 % of the size is refused with the reason. Callers refuse contacts
+    first (``cpgjax.proximity``): the floor is for turns only.
     """
     phase = 2 * np.pi * np.arange(n) / n
     c = cyc.evaluate(coef_norm, phase)
@@ -177,6 +183,7 @@ def build(coef_norm: np.ndarray, *, n: int = 512, band: float = 0.12, alpha: flo
     window = max(3, n // 32) | 1
     w_out = _smooth_below(np.minimum(cap, alpha * r_out), window)
     w_in = _smooth_below(np.minimum(cap, alpha * r_in), window)
+    w_out, w_in = np.maximum(w_out, floor * size), np.maximum(w_in, floor * size)
     w_min = min(w_out.min(), w_in.min())
     if w_min < 0.001 * size:
         i = int(np.argmin(np.minimum(w_out, w_in)))

@@ -13,7 +13,11 @@ File format (``.npz``, format version 1): a NumPy zip archive holding
 - ``cycle/coef`` float64 [2K+1, D]: the demo cycle's Fourier coefficients
   (demo units), the reference every check is measured against;
 - ``margins/phase``, ``margins/inner``, ``margins/outer``: the band's
-  half-widths (normalised units) along the cycle.
+  half-widths (normalised units) along the cycle;
+- ``demo/coef`` float64 [2K'+1, D], only where the fit rounded a sharp turn
+  (:mod:`cpgjax.rounding`): the demo's own loop before the rounding, which
+  the orbital errors are measured against (``cycle/coef`` is then the
+  rounded cycle the CPG learned; ``meta.info.rounding`` says where and how much).
 
 Writes are atomic (temporary file, then rename), so a failed save never
 leaves a half-written model. A model is data: ``base`` is a built-in's name
@@ -45,6 +49,7 @@ class Model(NamedTuple):
     cycle: Cycle  # demo cycle (demo units) and its period in seconds
     margins: dict  # {"phase": [M], "inner": [M], "outer": [M]} band half-widths, normalised units
     meta: dict  # base spec, rate and fit info (JSON-able)
+    demo_coef: np.ndarray | None = None  # the demo's loop before a rounding (demo units); None: the cycle is the demo's own
 
     @property
     def dim(self) -> int:
@@ -94,6 +99,8 @@ def to_arrays(model: Model, prefix: str = "") -> dict[str, np.ndarray]:
     _flat("forward", p.forward, arrays)
     _flat("backward", p.backward, arrays)
     arrays["cycle/coef"] = np.asarray(model.cycle.coef, np.float64)
+    if model.demo_coef is not None:
+        arrays["demo/coef"] = np.asarray(model.demo_coef, np.float64)
     for k in ("phase", "inner", "outer"):
         arrays[f"margins/{k}"] = np.asarray(model.margins[k], np.float64)
     return {prefix + k: v for k, v in arrays.items()}
@@ -199,6 +206,9 @@ def _build(arrays: dict, meta: dict, path: str, base_file: str | None) -> Model:
     coef = _array(arrays, path, "cycle/coef", ndim=2)
     if coef.shape[1] != d or coef.shape[0] % 2 != 1:
         raise _bad(path, f"has cycle/coef of shape {coef.shape}, expected [2K+1, {d}]")
+    demo = _array(arrays, path, "demo/coef", ndim=2) if "demo/coef" in arrays else None
+    if demo is not None and (demo.shape[1] != d or demo.shape[0] % 2 != 1):
+        raise _bad(path, f"has demo/coef of shape {demo.shape}, expected [2K+1, {d}]")
     margins = {k: _array(arrays, path, f"margins/{k}", ndim=1) for k in ("phase", "inner", "outer")}
     if len({m.shape for m in margins.values()}) != 1:
         raise _bad(path, "has margins of different lengths")
@@ -208,4 +218,4 @@ def _build(arrays: dict, meta: dict, path: str, base_file: str | None) -> Model:
     )
     if not isinstance(meta.setdefault("info", {}), dict):
         raise _bad(path, "has malformed fit information (meta.info is not a record)")
-    return Model(params=params, cycle=Cycle(coef=coef, period=float(period)), margins=margins, meta=meta)
+    return Model(params=params, cycle=Cycle(coef=coef, period=float(period)), margins=margins, meta=meta, demo_coef=demo)

@@ -38,17 +38,26 @@ def normalised(model):
     p = model.params
     center = np.asarray(p.center, float)
     scale = np.asarray(p.scale, float)
-    coef = np.asarray(model.cycle.coef, float).copy()
-    coef[0] = coef[0] - center
-    coef = coef / scale
+
+    def norm(c):
+        c = np.asarray(c, float).copy()
+        c[0] = c[0] - center
+        return c / scale
+
     params = p.replace(center=jnp.zeros_like(p.center), scale=jnp.ones_like(p.scale))
-    return model._replace(params=params, cycle=model.cycle._replace(coef=coef))
+    demo = getattr(model, "demo_coef", None)
+    return model._replace(params=params, cycle=model.cycle._replace(coef=norm(model.cycle.coef)),
+                          **({} if demo is None else {"demo_coef": norm(demo)}))
 
 
 def orbital_error(model, learned: np.ndarray) -> dict:
-    """RMS and Hausdorff distance of a learned cycle [n, D] to the model's demo cycle, as fractions of its size."""
-    demo = cyc.sample(model.cycle, 2048)
-    size = cyc.size(model.cycle)
+    """RMS and Hausdorff distance of a learned cycle [n, D] to the demo's loop, as fractions of its size.
+
+    Where the fit rounded a sharp turn, the demo's loop is the one before the rounding (``model.demo_coef``):
+    the errors include the rounding."""
+    ref = model.cycle if getattr(model, "demo_coef", None) is None else model.cycle._replace(coef=model.demo_coef)
+    demo = cyc.sample(ref, 2048)
+    size = cyc.size(ref)
     d_ld = cyc.polyline_distance(learned, demo)
     return {"orbital_nrmse": float(np.sqrt(np.mean(d_ld**2)) / size), "hausdorff": cyc.hausdorff(learned, demo) / size}
 

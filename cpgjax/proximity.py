@@ -135,10 +135,10 @@ def narrow_message(name: str, coef: np.ndarray, i_phase: float, j_phase: float, 
     """Why the band has no room between the cycle's points at two phases ``gap`` (fraction of the size) apart."""
     if curvature_radius <= 1.5 * gap:  # the nearest other point is the bend's own: a corner or a cusp
         return (f"{name}: the cycle turns too sharply near phase {i_phase:.2f} rad (radius of curvature "
-                f"{curvature_radius:.3%} of its size), leaving no room for a basin there; cpgjax does not yet round "
-                "turns this sharp: record that turn a little wider")
+                f"{curvature_radius:.3%} of its size), leaving no room for a basin there; fit with the default turn floor "
+                "(it lets the band thin there and the learned cycle round the turn) or record that turn a little wider")
     if is_turn(coef, i_phase, j_phase):
         return (f"{name}: the cycle doubles back near phase {i_phase:.2f} rad: its strokes there (phases {i_phase:.2f} and "
-                f"{j_phase:.2f} rad) run only {gap:.3%} of its size apart, leaving no room for a basin; cpgjax does not yet "
-                "round turns this sharp: record that turn a little wider")
+                f"{j_phase:.2f} rad) run only {gap:.3%} of its size apart, leaving no room for a basin; fit with the default "
+                "rounding (it spreads such strokes apart) or record that turn a little wider")
     return contact_message(name, Contact(i_phase, j_phase, gap))

@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cpgjax import basin, cpg, orbit
+from cpgjax import basin, cpg, orbit, rounding
 from cpgjax import cycle as cyc
 from cpgjax.model import Model
 from cpgjax.orbit import normalised, orbital_error  # noqa: F401 - general tools (the fit's too), part of the report's API
@@ -96,7 +96,8 @@ def check(model: Model, *, grid: int = 48, n_tube: int = 1024, n_recovery: int =
     model_n = normalised(model)
     rep = {"dim": model.dim, "base": model.base_name, "demo_period": model.period, "period": period,
            "period_error": abs(period - model.period) / model.period, "size": cyc.size(model.cycle)}
-    rep.update(orbital_error(model, learned))
+    rep.update(orbital_error(model, learned))  # against the demo's loop: any rounding of a sharp turn included
+    rep["rounding"] = model.meta.get("info", {}).get("rounding")
     if model.dim == 2:
         starts = basin.grid_starts(model, grid)
     else:
@@ -128,4 +129,6 @@ def format_text(rep: dict) -> str:
         f"  Floquet         largest multiplier {rep['floquet_multipliers'][0]:.3g} per period, "
         f"contraction {rep['contraction_rate']:.3g} /s",
     ]
+    if rep.get("rounding"):
+        lines.insert(2, f"  rounding        {rounding.describe(rep['rounding'])}")
     return "\n".join(lines)

@@ -81,7 +81,7 @@ def test_self_touching_stroke_is_named_a_turn_not_a_contact():
 def test_a_cusp_is_named_a_sharp_turn():
     cf = dm.extract_cycle(shapes.make_demo("heart_cusps", noise=0.005, seed=0), 100.0)
     with pytest.raises(InputError, match=r"turns too sharply near phase .*radius of curvature") as e:
-        prepare(cf.cycle, default_config(), "heart")
+        prepare(cf.cycle, default_config(turn_floor=0.0, round_radius=0.0), "heart")  # rounding off (the default learns it)
     assert "distinct parts" not in str(e.value)
 
 

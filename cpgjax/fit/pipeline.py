@@ -8,7 +8,7 @@ import jax
 import numpy as np
 
 from cpgjax import cycle as cyc
-from cpgjax import demonstration, margins, oscillators, proximity
+from cpgjax import demonstration, margins, oscillators, proximity, rounding
 from cpgjax.errors import InputError
 from cpgjax.fit.acceptance import CheckRecord
 from cpgjax.fit.ahead import CompileAhead
@@ -30,9 +30,10 @@ class FitResult(NamedTuple):
 class Setup(NamedTuple):
     """What every training of one fit shares."""
 
-    cycle: cyc.Cycle  # the demo cycle, demo units
+    cycle: cyc.Cycle  # the cycle the CPG learns (the demo's, rounded where it turns too sharply), demo units
     problem: Problem  # band tables and loss scales, normalised units
     make_model: Callable  # (maps, omega, meta) -> Model
+    rounding: rounding.Rounding | None = None  # where the demo's cycle was rounded; None: not at all
 
 
 class Retries(NamedTuple):
@@ -57,6 +58,7 @@ class FitInfo(NamedTuple):
     transient_s: float
     noise: float
     harmonics: int
+    rounding: dict | None  # rounding.Rounding of the demo's cycle; None where it needed none
     period_before_scaling: float  # the learned period (s) before the time scaling
     refine: RefineRecord | None  # None where the check passed open-loop, or refinement is off
     check: CheckRecord | None  # None where refinement (and with it the check) is off
@@ -71,23 +73,36 @@ class FitInfo(NamedTuple):
 
 
 def prepare(c: cyc.Cycle, cfg: FitConfig, name: str) -> Setup:
-    """Normalise the cycle, build its band and the base oscillator's tables."""
-    if c.coef.shape[1] == 2:
-        demonstration.check_planar_simple(c, name)
+    """Normalise the cycle, refuse what cannot be a limit cycle, round its sharp turns, build its band
+    and the base oscillator's tables."""
     center, scale = normalisation(c.coef)
     coef_n = c.coef.copy()
     coef_n[0] = 0.0
     coef_n = coef_n / scale
-    for contact in proximity.contacts(coef_n)[:1]:  # distinct parts too close for a basin between them
+    before, cut, spread = coef_n, 0, 0.0
+    if cfg.round_radius > 0:  # cut tiny 2-D loops at sharp turns (noise at a tip), spread strokes that double back
+        coef_n, cut, spread = rounding.round_turns(coef_n, cfg.round_radius)
+    if c.coef.shape[1] == 2:
+        demonstration.check_planar_simple(c._replace(coef=_demo_units(coef_n, center, scale)), name)
+    for contact in proximity.contacts(before)[:1]:  # distinct parts too close for a basin between them
         raise InputError(proximity.contact_message(name, contact))
-    band = margins.build(coef_n, n=cfg.n_phase, band=cfg.band, alpha=cfg.alpha, name=name)
+    rounded = rounding.measure(before, coef_n, cfg.round_radius, cut, spread)
+    if rounded is not None:
+        c = c._replace(coef=_demo_units(coef_n, center, scale))
+    band = margins.build(coef_n, n=cfg.n_phase, band=cfg.band, alpha=cfg.alpha, floor=cfg.turn_floor, name=name)
     osc = oscillators.get(cfg.base)
     base_params = osc.init()
     t_base = osc.period(base_params)
     dt_base = t_base / cfg.base_steps_per_period
     contraction = 2 * np.pi / t_base  # extra B coordinates contract at the base's angular rate
     pr = build_problem(band, osc, base_params, cfg, dt_base, contraction)
-    return Setup(c, pr, model_builder(c, band, osc, base_params, dt_base, contraction, center, scale))
+    return Setup(c, pr, model_builder(c, band, osc, base_params, dt_base, contraction, center, scale), rounded)
+
+
+def _demo_units(coef_n: np.ndarray, center, scale) -> np.ndarray:
+    coef = coef_n * scale
+    coef[0] += center
+    return coef
 
 
 def trained(key, setup: Setup, cfg: FitConfig, program, name: str, ahead: CompileAhead | None = None) -> Fitted:
@@ -138,11 +153,13 @@ def fit_cycle(cycle_fit: demonstration.CycleFit, rate: float, *, config: FitConf
             programs = LazyProgram(setup.problem, cfg)  # the refinement, compiled once where first needed
             best = refined(best, setup.problem, cfg, jax.random.fold_in(key, 1), name, programs, ahead)
             best, retries = retried(best, key, setup, cfg, program, programs, name)
+    r = setup.rounding
     info = FitInfo(cfg._asdict(), int(seed), best.loss, cycle_fit.loops, cycle_fit.transient_s, cycle_fit.noise,
-                   cycle_fit.harmonics, best.period_before_scaling, best.refine, best.check, retries)
+                   cycle_fit.harmonics, None if r is None else r._asdict(), best.period_before_scaling, best.refine,
+                   best.check, retries)
     meta = {"base": oscillators.describe(cfg.base), "rate": float(rate), "info": info.to_json()}
-    return FitResult(model=best.model._replace(meta=meta), cycle_fit=cycle_fit, loss=best.loss,
-                     seconds=time.perf_counter() - t0)
+    model = best.model._replace(meta=meta, demo_coef=None if r is None else np.asarray(cycle_fit.cycle.coef, np.float64))
+    return FitResult(model=model, cycle_fit=cycle_fit, loss=best.loss, seconds=time.perf_counter() - t0)
 
 
 def fit(demo: np.ndarray, rate: float, *, config: FitConfig | None = None, seed: int = 0, name: str = "demo") -> FitResult:
