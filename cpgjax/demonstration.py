@@ -277,8 +277,11 @@ def _extract(x, rate, name, stage):
     return CycleFit(cycle=c, loops=loops, transient_s=t0 / rate, noise=rms / size, harmonics=cyc.n_harmonics(coef))
 
 
-def check_planar_simple(c: cyc.Cycle, name: str = "demo", n: int = 512):
-    """A 2-D cycle that crosses itself cannot be an autonomous planar limit cycle."""
+def check_planar_simple(c: cyc.Cycle, name: str = "demo", n: int = 512, allow_turns: bool = False):
+    """A 2-D cycle that crosses itself cannot be an autonomous planar limit cycle.
+
+    ``allow_turns``: let pass the crossings of tiny loops at a sharp turn (noise at a pointed tip, which
+    ``cpgjax.rounding`` undoes); a true crossing (a figure eight) is refused either way."""
     pts = cyc.sample(c, n)
     a, b = pts, np.roll(pts, -1, axis=0)
     d = b - a
@@ -297,18 +300,24 @@ def check_planar_simple(c: cyc.Cycle, name: str = "demo", n: int = 512):
     idx = np.arange(n)
     sep = np.abs(idx[:, None] - idx[None])
     sep = np.minimum(sep, n - sep)
-    hit = (np.abs(den) > 1e-15 * scale**2) & (s > 0) & (s < 1) & (u > 0) & (u < 1) & (sep > 1)
-    if hit.any():
-        i, j = np.argwhere(hit)[0]
-        pt = a[i] + s[i, j] * d[i]
-        phase_i, phase_j = 2 * np.pi * i / n, 2 * np.pi * j / n
-        if proximity.is_turn(c.coef, phase_i, phase_j):
-            raise InputError(
-                f"{name}: the averaged 2-D cycle makes a tiny loop at a sharp turn near phase {phase_i:.2f} rad "
-                f"({pt[0]:.4g}, {pt[1]:.4g}): its strokes there run closer than the recording's noise and the fit's "
-                "rounding could not undo it: record that turn a little wider or with less noise"
-            )
+    hit = (np.abs(den) > 1e-15 * scale**2) & (s > 0) & (s < 1) & (u > 0) & (u < 1) & (sep > 1) & (idx[:, None] < idx[None])
+    pairs = np.argwhere(hit)
+    if not len(pairs):
+        return
+    nr = proximity.nearness(c.coef)
+    turns = [proximity.pair_is_turn(nr, 2 * np.pi * i / n, 2 * np.pi * j / n) for i, j in pairs[:16]]
+    k = next((k for k, t in enumerate(turns) if not t), None)
+    if k is None and allow_turns:
+        return
+    i, j = pairs[0 if k is None else k]
+    pt = a[i] + s[i, j] * d[i]
+    if k is None:
         raise InputError(
-            f"{name}: the 2-D cycle crosses itself near ({pt[0]:.4g}, {pt[1]:.4g}); a self-crossing path cannot be "
-            "the limit cycle of an autonomous planar CPG: record it with a third joint or as separate non-crossing loops"
+            f"{name}: the averaged 2-D cycle makes a tiny loop at a sharp turn near phase {2 * np.pi * i / n:.2f} rad "
+            f"({pt[0]:.4g}, {pt[1]:.4g}): its strokes there run closer than the recording's noise and the fit's "
+            "rounding could not undo it: record that turn a little wider or with less noise"
         )
+    raise InputError(
+        f"{name}: the 2-D cycle crosses itself near ({pt[0]:.4g}, {pt[1]:.4g}); a self-crossing path cannot be "
+        "the limit cycle of an autonomous planar CPG: record it with a third joint or as separate non-crossing loops"
+    )

@@ -118,11 +118,15 @@ def contacts(coef: np.ndarray, eps: float = CONTACT) -> list[Contact]:
     return sorted(out, key=lambda c: c.distance)
 
 
-def is_turn(coef: np.ndarray, phase_a: float, phase_b: float, eps: float = CONTACT) -> bool:
-    """Whether two points of the cycle are near each other because the path turns between them (not a contact)."""
-    nr = nearness(coef, eps)
+def pair_is_turn(nr: Nearness, phase_a: float, phase_b: float) -> bool:
+    """``is_turn`` on a cycle's ``nearness``, computed once for many pairs."""
     i, j = (int(np.argmin(np.abs(np.angle(np.exp(1j * (nr.phase - p)))))) for p in (phase_a, phase_b))
     return _pair_is_turn(nr, i, j)
+
+
+def is_turn(coef: np.ndarray, phase_a: float, phase_b: float, eps: float = CONTACT) -> bool:
+    """Whether two points of the cycle are near each other because the path turns between them (not a contact)."""
+    return pair_is_turn(nearness(coef, eps), phase_a, phase_b)
 
 
 def contact_message(name: str, c: Contact) -> str:

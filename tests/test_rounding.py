@@ -1,10 +1,13 @@
 """Sharp turns are learned (cpgjax.rounding and the band's floor): strokes that double back are spread to
 2 x radius apart, a noise loop at a pointed tip is undone without cutting the tip off, a smooth cycle is
 left exactly as it is, and the model file keeps the demo's own loop, which the report measures against."""
+import os
+
 import numpy as np
 import pytest
 
 from cpgjax import cycle as cyc
+from cpgjax import fit
 from cpgjax import demonstration as dm
 from cpgjax import margins, report, rounding, shapes
 from cpgjax import model as model_io
@@ -112,3 +115,39 @@ def test_the_model_file_keeps_the_demo_loop_and_the_report_measures_against_it(t
     assert report.orbital_error(back._replace(demo_coef=None), learned)["hausdorff"] < 1e-4  # a 512-gon's chords
     assert rounding.describe(back.meta["info"]["rounding"]).startswith("rounded by up to 1.00% of the size")
     assert "not readable" in rounding.describe({"radius": "x"})
+
+
+def test_a_figure_eight_and_loops_half_a_percent_apart_are_still_refused():
+    eight = lambda p: np.stack([np.sin(p), np.sin(2 * p) / 2], -1)  # noqa: E731
+    coef, _ = cyc.fit_fourier(PH, eight(PH), max_harmonics=4)
+    with pytest.raises(InputError, match="crosses itself"):  # rounding runs first and leaves a true crossing alone
+        prepare(cyc.Cycle(coef, 1.0), default_config(), "eight")
+    coil = lambda p: np.stack([np.cos(2 * p) * (1 + 0.0087 * np.cos(p)), np.sin(2 * p) * (1 + 0.0087 * np.cos(p)),  # noqa: E731
+                               0.5 * np.sin(p)], -1)  # two strands 0.50 % of the size apart
+    coef, _ = cyc.fit_fourier(PH, coil(PH), max_harmonics=6)
+    with pytest.raises(InputError, match="two distinct parts"):  # a contact is never spread apart
+        prepare(cyc.Cycle(coef, 1.0), default_config(), "coil")
+
+
+MOCAP = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data", "mocap")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not os.path.exists(os.path.join(MOCAP, "humanoid3d_walk.npy")), reason="../shared/data/mocap not here")
+def test_the_human_hip_knee_loop_is_learned_to_the_targets():
+    # One gait cycle tiled 5 times, 0.5 % noise and a start-up transient, 30 Hz (benchmarks/fit_quality.py --corners):
+    # refused before ("doubles back", strokes 0.004 % apart); learned with its spike's strokes spread to 1 %.
+    a = np.load(os.path.join(MOCAP, "humanoid3d_walk.npy"))[:, [0, 1]]
+    rng = np.random.default_rng(0)
+    x = np.tile(a, (5, 1))
+    size = np.linalg.norm(a.max(0) - a.min(0))
+    off = rng.standard_normal(2)
+    x = x + 0.3 * size * off / np.linalg.norm(off) * np.exp(-np.arange(len(x)) / (len(a) / 3.0))[:, None]
+    x = x + 0.005 * size * rng.standard_normal(x.shape)
+    res = fit.fit(x, 30.0, name="walk2d")
+    assert res.model.demo_coef is not None and res.model.meta["info"]["rounding"]["spread_fraction"] > 0
+    rep = report.check(res.model, grid=24, n_recovery=100)
+    # The issue's targets: nRMSE <= 0.5 %, Hausdorff <= 2 % (against the demo's loop), period within 1 %, every
+    # displaced start recovered (measured: 0.15 %, 0.50 %, 0.02 %, 100 %).
+    assert rep["orbital_nrmse"] <= 0.005 and rep["hausdorff"] <= 0.02 and rep["period_error"] <= 0.01
+    assert rep["recovery"]["recovered_fraction"] == 1.0

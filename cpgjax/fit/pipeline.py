@@ -79,13 +79,16 @@ def prepare(c: cyc.Cycle, cfg: FitConfig, name: str) -> Setup:
     coef_n = c.coef.copy()
     coef_n[0] = 0.0
     coef_n = coef_n / scale
-    before, cut, spread = coef_n, 0, 0.0
-    if cfg.round_radius > 0:  # cut tiny 2-D loops at sharp turns (noise at a tip), spread strokes that double back
-        coef_n, cut, spread = rounding.round_turns(coef_n, cfg.round_radius)
-    if c.coef.shape[1] == 2:
-        demonstration.check_planar_simple(c._replace(coef=_demo_units(coef_n, center, scale)), name)
-    for contact in proximity.contacts(before)[:1]:  # distinct parts too close for a basin between them
+    two_d = c.coef.shape[1] == 2
+    if two_d:  # a true crossing (a figure eight) first; a tiny loop at a sharp turn is the rounding's
+        demonstration.check_planar_simple(c, name, allow_turns=cfg.round_radius > 0)
+    for contact in proximity.contacts(coef_n)[:1]:  # distinct parts too close for a basin between them
         raise InputError(proximity.contact_message(name, contact))
+    before, cut, spread = coef_n, 0, 0.0
+    if cfg.round_radius > 0:  # undo tiny 2-D loops at sharp turns (noise at a tip), spread strokes that double back
+        coef_n, cut, spread = rounding.round_turns(coef_n, cfg.round_radius)
+        if two_d and cut:
+            demonstration.check_planar_simple(c._replace(coef=_demo_units(coef_n, center, scale)), name)
     rounded = rounding.measure(before, coef_n, cfg.round_radius, cut, spread)
     if rounded is not None:
         c = c._replace(coef=_demo_units(coef_n, center, scale))
