@@ -58,6 +58,16 @@ def _standardise(x):
     return (x - mu) / sd
 
 
+def _signal_weights(x: np.ndarray) -> np.ndarray:
+    """Per joint, sqrt of the share of its variance above white noise, the noise's variance estimated as half
+    the variance of the sample-to-sample differences (exact for white noise; a smooth signal's differences
+    are small), floored at 5 % so that no joint is dropped entirely."""
+    var = x.var(0)
+    noise = 0.5 * np.diff(x, axis=0).var(0)
+    share = np.clip(1.0 - noise / np.maximum(var, 1e-300), 0.05, 1.0)
+    return np.sqrt(share)
+
+
 def _sq(v):
     return np.einsum("ij,ij->i", v, v)
 
@@ -96,8 +106,11 @@ def estimate_period(x: np.ndarray, name: str = "demo") -> float:
     """Rough period in samples: the shortest autocorrelation peak the path spatially returns at. O(T log T).
 
     The return checks run on the path decimated to 512-1023 samples a (shortest candidate) period, from at most
-    ``_REC_STARTS`` evenly spread starts: they only choose among the autocorrelation peaks."""
-    y = _standardise(x)
+    ``_REC_STARTS`` evenly spread starts: they only choose among the autocorrelation peaks.
+    Each standardised joint counts by its share of variance that is not sample-to-sample noise
+    (``_signal_weights``): a joint that only jitters would return equally well at every lag and blur
+    a half period's mismatch in the others (a quadruped's abduction joints against its hips and knees)."""
+    y = _standardise(x) * _signal_weights(x)
     t = len(y)
     n = 1 << int(np.ceil(np.log2(2 * t)))
     f = np.fft.rfft(y, n, axis=0)

@@ -1,4 +1,6 @@
 """Demos: period, transient, averaging, and every bad input."""
+import os
+
 import numpy as np
 import pytest
 
@@ -105,3 +107,27 @@ def test_figure_eight_in_3d_is_fine():
     eight3 = lambda ph: np.stack([np.sin(ph), np.sin(2 * ph) / 2, 0.4 * np.cos(ph)], -1)
     cf = dm.extract_cycle(shapes.make_demo(eight3, seed=0), 100.0)
     assert cf.cycle.coef.shape[1] == 3
+
+
+def test_a_joint_that_only_jitters_does_not_count_in_the_period():
+    rng = np.random.default_rng(0)
+    ph = 2 * np.pi * np.arange(2000) / 100.0
+    x = np.stack([np.cos(ph), np.sin(ph), rng.standard_normal(len(ph))], 1)
+    w = dm._signal_weights(x)
+    assert w[0] > 0.99 and w[1] > 0.99  # a smooth joint: its differences are small against its range
+    assert w[2] == pytest.approx(np.sqrt(0.05))  # white noise: all its variance is sample-to-sample
+
+
+_LAIKAGO = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data", "mocap", "laikago_walk.npy")
+
+
+@pytest.mark.skipif(not os.path.exists(_LAIKAGO), reason="../shared/data/mocap/laikago_walk.npy absent")
+def test_a_quadruped_s_stride_is_its_whole_gait_cycle_not_half():
+    # All 12 joints of the Laikago walk (its 4 abduction joints barely move: at 0.5 % noise they are noise),
+    # tiled 5 times at 16 Hz: the stride is the clip (1.312 s, 21 samples); half of it returned nearly as well
+    # once the noise joints counted in full, and the fit learned a 0.656 s half-stride loop.
+    a = np.load(_LAIKAGO)
+    rng = np.random.default_rng(0)
+    x = np.tile(a, (5, 1))
+    x = x + 0.005 * np.linalg.norm(a.max(0) - a.min(0)) * rng.standard_normal(x.shape)
+    assert abs(dm.estimate_period(x) - len(a)) <= 1
