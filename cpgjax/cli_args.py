@@ -22,6 +22,19 @@ def positive(name):
     return parse
 
 
+def whole(name, lo: int = 1):
+    """A whole number of at least ``lo``; anything else is one line naming the option."""
+    def parse(s):
+        try:
+            v = int(s)
+        except ValueError:
+            raise InputError(f"{name} must be a whole number, got {s!r}") from None
+        if v < lo:
+            raise InputError(f"{name} must be at least {lo}, got {v}")
+        return v
+    return parse
+
+
 PLOT_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg")
 MAX_SEED = 2**32 - 1  # JAX's PRNGKey takes 32 bits here: larger seeds would wrap onto smaller ones
 MAX_CHECK_GRID = 1024  # the report's 2-D grid: 1 M starts, seconds on a CPU; `cpgjax basin` sweeps more

@@ -16,17 +16,7 @@ from cpgjax.errors import InputError
 from cpgjax.fit import default_config
 from cpgjax.fit.pipeline import prepare
 from cpgjax.fit.tube import normalisation
-
-PH = 2 * np.pi * np.arange(2048) / 2048
-
-
-def _normalised(f, k=40):
-    coef, _ = cyc.fit_fourier(PH, f(PH), max_harmonics=k)
-    _, scale = normalisation(coef)
-    coef = coef.copy()
-    coef[0] = 0.0
-    return coef / scale
-
+from tests.test_proximity import PH, _normalised  # the same phases and normalised shapes as the turn/contact tests
 
 
 def test_a_smooth_cycle_is_left_exactly_as_it_is():

@@ -7,7 +7,7 @@ import math
 import os
 
 from cpgjax import files
-from cpgjax.cli_args import positive, seed_arg
+from cpgjax.cli_args import positive, seed_arg, whole
 from cpgjax.errors import InputError
 
 COLOURS = {"red": (0.85, 0.05, 0.05), "green": (0.05, 0.75, 0.1), "blue": (0.05, 0.15, 0.9), "magenta": (0.85, 0.05, 0.8),
@@ -27,18 +27,6 @@ def parse_rgb(s: str, option: str = "--marker-rgb") -> tuple:
     return rgb
 
 
-def _int(name, lo=1):
-    def parse(s):
-        try:
-            v = int(s)
-        except ValueError:
-            raise InputError(f"{name} must be a whole number, got {s!r}") from None
-        if v < lo:
-            raise InputError(f"{name} must be at least {lo}, got {v}")
-        return v
-    return parse
-
-
 def pipeline_config(args):
     from cpgjax.imitation import pipeline  # MuJoCo and MJX load with it: only the imitation commands pay for them
 
@@ -47,9 +35,9 @@ def pipeline_config(args):
                                   seed=args.seed, progress=not args.quiet)
     b = cfg.babble
     if args.babble_batch is not None:
-        b = b._replace(batch=_int("--babble-batch")(args.babble_batch))
+        b = b._replace(batch=whole("--babble-batch")(args.babble_batch))
     if args.babble_trials is not None:
-        b = b._replace(trials=_int("--babble-trials")(args.babble_trials))
+        b = b._replace(trials=whole("--babble-trials")(args.babble_trials))
     return cfg._replace(babble=b)
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import sys
 
-from cpgjax.cli_args import positive, seed_arg
+from cpgjax.cli_args import positive, seed_arg, whole
 from cpgjax.errors import InputError
 
 
@@ -21,18 +21,6 @@ def _pair(option: str):
         except ValueError:
             raise InputError(f"{option} {text!r} is not U,V: give two pixel numbers like 471,170") from None
         return (u, v)
-    return parse
-
-
-def _count(option: str, lo: int = 1):
-    def parse(text):
-        try:
-            v = int(text)
-        except ValueError:
-            raise InputError(f"{option} must be a whole number, got {text!r}") from None
-        if v < lo:
-            raise InputError(f"{option} must be at least {lo}, got {v}")
-        return v
     return parse
 
 
@@ -85,8 +73,8 @@ def request(args):
     s = settle.SettleConfig(tol=positive("--settle-tol")(args.settle_tol), window=positive("--settle-window")(args.settle_window),
                             dead=positive("--settle-dead")(args.settle_dead), timeout=positive("--settle-timeout")(args.settle_timeout))
     settings = run.Settings(settle=s, marker_timeout=positive("--marker-timeout")(args.marker_timeout),
-                            inverse_steps=_count("--inverse-steps")(args.inverse_steps), progress_every=0.0 if args.quiet else 10.0)
-    config = bab.BabbleConfig(start_trials=1, trials=_count("--trials")(args.trials))
+                            inverse_steps=whole("--inverse-steps")(args.inverse_steps), progress_every=0.0 if args.quiet else 10.0)
+    config = bab.BabbleConfig(start_trials=1, trials=whole("--trials")(args.trials))
     if args.neutral is not None:
         config = config._replace(neutral=positive("--neutral")(args.neutral))
     return babble.Request(parse_device(args.device), args.calibration, args.camera, args.resume or args.out, resume,
