@@ -66,6 +66,7 @@ def test_simulate_shapes(model_file, tmp_path):
     assert np.array_equal(traj[:, 0], x0) and np.all(np.isfinite(traj))
 
 
+@pytest.mark.slow  # 6-7 s: in the full suite, so the fast lane stays near 3 minutes on a fresh machine
 def test_check_json(model_file, tmp_path):
     rc, so, se = cli("check", model_file, "--json", "--grid", 12, "--plot", tmp_path / "p.png")
     assert rc == 0, se

@@ -105,7 +105,7 @@ def pins():
         return arrays, json.load(f)
 
 
-@pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.slow) if c == "retried" else c for c in CASES])
+@pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.slow) if c != "open" else c for c in CASES])  # "open" in the fast lane
 def test_fit_is_pinned(case, pins, tmp_path):
     arrays, expected = pins
     res, weights, roll = _run(case, _cycle_fit(arrays))

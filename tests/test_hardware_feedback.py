@@ -194,6 +194,7 @@ def stream(model, *, feedback, duration, events=None, threshold=THRESHOLD):
     return res, seen[:res.telemetry.motion_ticks], st
 
 
+@pytest.mark.slow  # 6-7 s: in the full suite, so the fast lane stays near 3 minutes on a fresh machine
 def test_feedback_with_nothing_held_streams_the_same_motion(model):
     dur = 1.3 * model.period
     free, free_cmds, _ = stream(model, feedback=False, duration=dur)

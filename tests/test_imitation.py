@@ -376,6 +376,7 @@ def test_missing_right_marker_or_control(tmp_path):
     assert "too alike" in _one_line(e)
 
 
+@pytest.mark.slow  # 6-7 s: in the full suite, so the fast lane stays near 3 minutes on a fresh machine
 def test_mentor_draws_with_both_palms(both_envs):
     limbs, env, arms = both_envs
     cfg = mt.default_config(loops=2.0, lead_in=3.0)
