@@ -340,3 +340,15 @@ def test_cli_feedback_stream_reports_its_reads(files, tmp_path, capsys):
     assert tel["feedback"] is True and tel["feedback_held_ticks"] == 0 and tel["feedback_max_deviation"] < 0.08
     assert tel["feedback_reads"] + tel["feedback_failed"] == tel["motion_ticks"] == st["sync_reads"]
     assert tel["read_us"]["p50"] is not None and st["collisions"] == 0
+
+
+def test_health_answers_the_line_garbles_are_counted_and_only_a_run_of_them_stops(model):
+    # A noisy line garbles a health answer's CRC now and then: counted, the stream goes on (it stopped at
+    # once before, and a loaded 2-core host's late emulator did this to the stream beside the rig's camera).
+    events = {5: lambda dev: dev.garble_reads(2)}
+    res, _, st = stream(model, feedback=False, duration=1.0, events=events)
+    assert res.code == 0 and res.reason == "duration reached" and res.rested
+    assert st["garbled"] == 2 and res.telemetry.garbled == 2 and res.telemetry.replies >= 4
+    # Three in a row are a fault: the line is broken, not noisy.
+    res, _, st = stream(model, feedback=False, duration=2.0, events={5: lambda dev: dev.garble_reads(3)})
+    assert res.code == 1 and res.rested and "3 health answers in a row garbled on the line" in res.reason, res.reason

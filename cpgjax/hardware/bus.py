@@ -45,12 +45,18 @@ class DeviceFault(Exception):
     """The device answered, and what it said means the stream must not go on."""
 
 
+class Garbled(str):
+    """A health check's verdict on an answer the line garbled (a bad checksum or framing), not on what the
+    device said: a noisy or briefly colliding line, so the stream counts it and stops only when it repeats
+    (``stream_loop.GARBLED_IN_A_ROW``)."""
+
+
 class Bus(NamedTuple):
     kind: str
     targets: Callable  # (units [N] int) -> bytes
     start: Callable  # () -> generator of Request, returns present outputs [N] or None
     poll: Callable  # (i) -> Request
-    check: Callable  # (Request, reply) -> fault text or None
+    check: Callable  # (Request, reply) -> fault text (a Garbled one: the line's, not the device's) or None
     release: Callable  # () -> list of bytes
     collector: Callable  # () -> object with feed(bytes) -> list of replies
     half_duplex: bool = False  # replies share the line the host writes on
@@ -214,7 +220,7 @@ def dynamixel(cal: Calibration) -> Bus:
     def check(req, reply):
         i = req.reply
         if isinstance(reply, dxl.BadPacket):
-            return f"bad status packet ({reply.reason}) from DYNAMIXEL ID {i}"
+            return Garbled(f"bad status packet ({reply.reason}) from DYNAMIXEL ID {i}")
         if reply.error & 0x7F:
             return f"DYNAMIXEL ID {i} reports {dxl.error_text(reply.error)}"
         if len(reply.params) != span[1]:

@@ -152,6 +152,8 @@ class DynamixelEmulator(PtyDevice):
         self.sync_reads = 0  # Sync Read instructions answered (or spoiled)
         self.spoiled = 0  # of them, answers garbled or dropped (``spoil_reads``)
         self._spoil = [0, 0, "crc"]  # Sync Reads still to answer well, then to spoil, and how
+        self._garble = 0  # answers to plain Reads (the streamer's health reads) still to garble
+        self.garbled = 0  # of them, answers sent with a broken CRC (``garble_reads``)
         self._last = time.monotonic()
 
     # faults on demand ---------------------------------------------------
@@ -168,6 +170,11 @@ class DynamixelEmulator(PtyDevice):
         with self.lock:
             self.timers(time.monotonic())
             self.servos[dxl_id].held = None
+
+    def garble_reads(self, n: int) -> None:
+        """Break the CRC of the answers to the next ``n`` plain Reads (a noisy line): the streamer's health reads."""
+        with self.lock:
+            self._garble = int(n)
 
     def spoil_reads(self, n: int, how: str = "crc", after: int = 0) -> None:
         """After ``after`` more Sync Reads answered well, spoil the answers to the next ``n``: "crc" breaks the
@@ -300,7 +307,12 @@ class DynamixelEmulator(PtyDevice):
                 else:
                     r = s.read(*struct.unpack("<HH", p.params))
                 if p.id != dxl.BROADCAST:
-                    out += self._reply(s, dxl.READ, r[0], r[1])
+                    answer = self._reply(s, dxl.READ, r[0], r[1])
+                    if answer and self._garble > 0:
+                        self._garble -= 1
+                        self.garbled += 1
+                        answer = answer[:-1] + bytes([answer[-1] ^ 0xFF])  # the CRC's high byte, flipped
+                    out += answer
                 continue
             if p.instruction == dxl.WRITE:
                 if len(p.params) < 3:
@@ -336,5 +348,5 @@ class DynamixelEmulator(PtyDevice):
                     "present": {i: s.get(132, 4, True) for i, s in self.servos.items()},
                     "held": {i: s.held for i, s in self.servos.items()},
                     "instructions": self.instructions, "sync_writes": self.sync_writes,
-                    "sync_reads": self.sync_reads, "spoiled": self.spoiled,
+                    "sync_reads": self.sync_reads, "spoiled": self.spoiled, "garbled": self.garbled,
                     "bad_packets": list(self.bad_packets), "collisions": self.collisions}

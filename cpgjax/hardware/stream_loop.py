@@ -29,6 +29,8 @@ from cpgjax.hardware.stream_start import Stopped, handshake
 from cpgjax.hardware.stream_stop import Stop, at_rest, ramp_to_rest, signal_code, sleep_until, slew, target_packet
 from cpgjax.hardware.stream_telemetry import Counters, Result, Telemetry
 
+GARBLED_IN_A_ROW = 3  # health answers the line garbled, one after another, that stop the stream
+
 
 def start_point(model) -> np.ndarray:
     """Where the CPG starts: the demo cycle at phase 0 (on the limit cycle)."""
@@ -103,6 +105,7 @@ class Stream:
         self.outstanding = None  # (request, deadline) of the health query in flight
         self.poll_every = poll_slots(cfg.rate, cfg.poll_period) if not is_dry(self.port) else 0
         self.next_poll = 0  # tick slot of the next health query
+        self.garbled_in_a_row = 0  # health answers garbled on the line since the last good one
         self.read_skipped = 0  # slots the last tick's feedback read held the line through (``read_held``)
         # the present-position read of every tick (none in a dry run: nothing would answer)
         self.feedback = (Feedback(self.bus, self.cal, self.t, cfg, getattr(self.port, "baudrate", None))
@@ -297,6 +300,15 @@ class Stream:
             self.outstanding = None
             self.n.replies += 1
             fault = self.bus.check(req, r)
+            if isinstance(fault, buses.Garbled):  # the line's fault, not the device's: stop only when it repeats
+                self.n.garbled += 1
+                self.garbled_in_a_row += 1
+                if self.garbled_in_a_row < GARBLED_IN_A_ROW:
+                    fault = None
+                else:
+                    fault = f"{fault} ({self.garbled_in_a_row} health answers in a row garbled on the line)"
+            else:
+                self.garbled_in_a_row = 0
             if fault and not self.ramping and self.reason is None:
                 raise Fault(fault)
         elif now > self.outstanding[1]:

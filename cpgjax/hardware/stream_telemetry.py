@@ -52,6 +52,7 @@ class Telemetry(NamedTuple):
     feedback_held_ticks: int = 0  # ticks whose CPG state became the measured one (a joint over the threshold)
     feedback_max_deviation: float | None = None  # largest |measured - commanded| seen, a fraction of its joint's range
     read_us: np.ndarray | None = None  # per recorded tick with a read: the read's write to its answers (or deadline)
+    garbled: int = 0  # health answers the line garbled (counted in replies; GARBLED_IN_A_ROW in a row stop the stream)
 
     @property
     def slots(self) -> int:
@@ -100,7 +101,7 @@ class Telemetry(NamedTuple):
             "write_us": pcts(self.write_us), "work_us": pcts(self.work_us),
             "polls": self.polls, "replies": self.replies, "line_waits": self.line_waits, "line_skips": self.line_skips,
             "line_wait_us": pcts(self.line_wait_us if self.line_wait_us is not None else np.zeros(0)),
-            "feedback": self.feedback, "feedback_reads": self.feedback_reads, "feedback_failed": self.feedback_failed,
+            "feedback": self.feedback, "feedback_reads": self.feedback_reads, "feedback_failed": self.feedback_failed, "garbled": self.garbled,
             "feedback_held_ticks": self.feedback_held_ticks,
             "feedback_max_deviation": None if self.feedback_max_deviation is None else round(self.feedback_max_deviation, 6),
             "read_us": pcts(self.read_us if self.read_us is not None else np.zeros(0)),
@@ -128,6 +129,7 @@ class Counters:
         self.fb_max_dev: float | None = None
         self.ticks = self.overruns = self.packets = self.nbytes = 0
         self.polls = self.replies = self.line_waits = self.line_skips = 0
+        self.garbled = 0
         self.motion_ticks = 0
         self.lag_steps = 0  # CPG steps the catch-up cap dropped
         self.motion_s = self.ramp_s = 0.0
@@ -152,4 +154,4 @@ class Counters:
                          self.lag_steps * self.T, stop_latency_s, self.polls, self.replies,
                          self.line_waits, self.line_skips, np.frombuffer(self.waits) if samples else np.zeros(0),
                          self.feedback, self.fb_ok, self.fb_failed, self.fb_held, self.fb_max_dev,
-                         np.frombuffer(self.reads) if samples else np.zeros(0))
+                         np.frombuffer(self.reads) if samples else np.zeros(0), self.garbled)
