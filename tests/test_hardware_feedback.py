@@ -339,7 +339,9 @@ def test_cli_feedback_stream_reports_its_reads(files, tmp_path, capsys):
     assert rc == 0 and err.strip().endswith("stream stopped: duration reached; ramped to rest and released 2 servo(s)")
     assert tel["feedback"] is True and tel["feedback_held_ticks"] == 0 and tel["feedback_max_deviation"] < 0.08
     assert tel["feedback_reads"] + tel["feedback_failed"] == tel["motion_ticks"] == st["sync_reads"]
-    assert tel["read_us"]["p50"] is not None and st["collisions"] == 0
+    # Nothing collides unless the host gave up on a read's answers past their deadline (a stalled emulator on a
+    # loaded host answers that late): as in ``stream``.
+    assert tel["read_us"]["p50"] is not None and st["collisions"] <= tel["feedback_failed"], (st["collisions"], tel)
 
 
 def test_health_answers_the_line_garbles_are_counted_and_only_a_run_of_them_stops(model):

@@ -47,8 +47,19 @@ class DeviceFault(Exception):
 
 class Garbled(str):
     """A health check's verdict on an answer the line garbled (a bad checksum or framing), not on what the
-    device said: a noisy or briefly colliding line, so the stream counts it and stops only when it repeats
-    (``stream_loop.GARBLED_IN_A_ROW``)."""
+    device said: a noisy or briefly colliding line, so the stream counts it and stops only when it repeats."""
+
+
+GARBLED_IN_A_ROW = 3  # health answers the line garbled, one after another, that stop a stream
+
+
+def health_fault(fault: str | None, garbled_in_a_row: int) -> tuple[str | None, int]:
+    """A health check's verdict as the stream acts on it, and the garbled answers in a row after it: a garbled
+    answer is no fault until ``GARBLED_IN_A_ROW`` come one after another; any other answer resets the run."""
+    if not isinstance(fault, Garbled):
+        return fault, 0
+    n = garbled_in_a_row + 1
+    return (None if n < GARBLED_IN_A_ROW else f"{fault} ({n} health answers in a row garbled on the line)"), n
 
 
 class Bus(NamedTuple):

@@ -29,8 +29,6 @@ from cpgjax.hardware.stream_start import Stopped, handshake
 from cpgjax.hardware.stream_stop import Stop, at_rest, ramp_to_rest, signal_code, sleep_until, slew, target_packet
 from cpgjax.hardware.stream_telemetry import Counters, Result, Telemetry
 
-GARBLED_IN_A_ROW = 3  # health answers the line garbled, one after another, that stop the stream
-
 
 def start_point(model) -> np.ndarray:
     """Where the CPG starts: the demo cycle at phase 0 (on the limit cycle)."""
@@ -299,16 +297,9 @@ class Stream:
             req = self.outstanding[0]
             self.outstanding = None
             self.n.replies += 1
-            fault = self.bus.check(req, r)
-            if isinstance(fault, buses.Garbled):  # the line's fault, not the device's: stop only when it repeats
-                self.n.garbled += 1
-                self.garbled_in_a_row += 1
-                if self.garbled_in_a_row < GARBLED_IN_A_ROW:
-                    fault = None
-                else:
-                    fault = f"{fault} ({self.garbled_in_a_row} health answers in a row garbled on the line)"
-            else:
-                self.garbled_in_a_row = 0
+            verdict = self.bus.check(req, r)
+            self.n.garbled += isinstance(verdict, buses.Garbled)  # the line's fault: a stop only when it repeats
+            fault, self.garbled_in_a_row = buses.health_fault(verdict, self.garbled_in_a_row)
             if fault and not self.ramping and self.reason is None:
                 raise Fault(fault)
         elif now > self.outstanding[1]:
