@@ -354,3 +354,17 @@ def test_health_answers_the_line_garbles_are_counted_and_only_a_run_of_them_stop
     # Three in a row are a fault: the line is broken, not noisy.
     res, _, st = stream(model, feedback=False, duration=2.0, events={5: lambda dev: dev.garble_reads(3)})
     assert res.code == 1 and res.rested and "3 health answers in a row garbled on the line" in res.reason, res.reason
+
+
+def test_a_late_answer_to_an_earlier_read_does_not_shift_this_read(model):
+    # ID 2's answer to the last read arrives after it was given up on, just before this read's answers: it is
+    # dropped, not taken for ID 1's (which failed every read after it on a host too slow to catch up).
+    from cpgjax.hardware import dynamixel as dxl
+
+    col = buses.make(dxl_cal(model)).collector()
+    answer = lambda i, pos: dxl.status(i, 0, int(pos).to_bytes(4, "little"))  # noqa: E731
+    col.feed(answer(2, 1000) + answer(1, 2000))
+    assert col.take_all(IDS) is None  # ID 2's answer to this read is not in yet
+    col.feed(answer(2, 2100))
+    got = col.take_all(IDS)
+    assert [p.id for p in got] == [1, 2] and [dxl.value_of(p.params) for p in got] == [2000, 2100]

@@ -107,8 +107,13 @@ class _DxlCollector:
         return None
 
     def take_all(self, ids):
-        """The answers to a Sync Read of ``ids`` once as many packets as IDs are in (bad ones count), else None."""
+        """The answers to a Sync Read of ``ids`` once as many packets as IDs are in (bad ones count), else None.
+
+        Good packets ahead of the first ID's answer are dropped: another ID's late answer to an earlier read,
+        which would otherwise shift this read's answers by one (and every read's after it, on a slow host)."""
         n = len(ids)
+        while self.packets and not isinstance(self.packets[0], dxl.BadPacket) and self.packets[0].id != ids[0]:
+            self.packets.pop(0)
         if len(self.packets) < n:
             return None
         out, self.packets = self.packets[:n], self.packets[n:]
