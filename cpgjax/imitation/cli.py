@@ -27,6 +27,18 @@ def parse_rgb(s: str, option: str = "--marker-rgb") -> tuple:
     return rgb
 
 
+def marker_prototype(args):
+    """The marker's colour prototype (RGB 0..255) of ``--marker-samples`` (their per-channel median) or ``--marker-rgb``."""
+    import numpy as np  # the prototype is an array (the command line itself needs no NumPy)
+
+    if args.marker_samples:
+        from cpgjax import recording  # the samples file is read like a demo (.npy/.csv)
+        from cpgjax.vision import marker  # the prototype rule lives beside the detector
+
+        return marker.prototype_from_samples(recording.load(args.marker_samples))
+    return np.asarray(parse_rgb(args.marker_rgb), np.float64) * 255
+
+
 def pipeline_config(args):
     from cpgjax.imitation import pipeline  # MuJoCo and MJX load with it: only the imitation commands pay for them
 
@@ -77,9 +89,23 @@ def cmd_mentor(args) -> int:
 def cmd_imitate(args) -> int:
     from cpgjax.imitation import pipeline  # MuJoCo and MJX load with it: only the imitation commands pay for them
 
+    if args.inverse is not None:
+        return _imitate_with_inverse(args)
     files.check_out_dir(args.out, (args.video, args.puppet), pipeline.OUTPUT_FILES, keep="mentor.mp4")
     s = pipeline.imitate(args.video, pipeline_config(args), args.out)
     print(json.dumps(s, indent=2, default=float) if args.json else pipeline.format_summary(s))
+    return 0
+
+
+def _imitate_with_inverse(args) -> int:
+    from cpgjax.live import imitate  # MuJoCo, JAX and OpenCV load with it
+
+    if args.babble_batch is not None or args.babble_trials is not None:
+        raise InputError("--inverse takes the inverse model babbling already learned: drop --babble-batch and --babble-trials")
+    inputs = (args.video, os.path.join(args.inverse, "inverse.npz"), os.path.join(args.inverse, "babble.jsonl"))
+    files.check_out_dir(args.out, inputs, imitate.OUTPUT_FILES, keep="mentor.mp4")
+    s = imitate.imitate(args.video, args.inverse, pipeline_config(args), args.out)
+    print(json.dumps(s, indent=2, default=float) if args.json else imitate.format_summary(s))
     return 0
 
 
@@ -115,5 +141,8 @@ def register(sub) -> None:
     p.add_argument("video", help="mentor video (mp4 from the puppet's camera)")
     p.add_argument("--out", default="cpgjax-imitation", help="output folder (default ./cpgjax-imitation)")
     p.add_argument("--json", action="store_true", help="print the whole summary as JSON")
+    p.add_argument("--inverse", metavar="DIR", help="use the inverse model babbling learned in DIR (`cpgjax babble` on a real rig, "
+                                                    "or a `cpgjax imitate` output) instead of babbling in MJX; the mentor video must "
+                                                    "have that camera's frame size")
     add_common(p)
     p.set_defaults(func=cmd_imitate)

@@ -185,9 +185,16 @@ def watch_mentor(video_path: str, rig: Rig, config: PipelineConfig) -> MentorLoo
     """Stage 1: the mentor's palm(s) tracked in the video and averaged into one loop."""
     with progress.step("marker colour prototypes" if len(rig.limbs) > 1 else "marker colour prototype", config.progress):
         protos = prototypes_of(rig.env, config.colour_samples, config.seed)
+    return mentor_loop(video_path, protos, rig.size_wh, rig.rate, rig.names, config.max_missing, config.progress)
+
+
+def mentor_loop(video_path: str, protos: list, size_wh, rate: float, names, max_missing: float, show_progress: bool = True,
+                camera: str = "the imitator's camera") -> MentorLoop:
+    """The palm(s) tracked in the mentor video (``protos``: a colour prototype or ``Detector`` per palm; frames of
+    ``size_wh``, as ``camera`` films) at ``rate`` frames per s, averaged into one loop."""
     name = os.path.basename(video_path)
-    uv = tracking.track_filled(video_path, protos, rig.size_wh, config.max_missing, rig.names, "tracking the mentor video", config.progress)
-    cf = demonstration.extract_cycle(demonstration.validate(uv, name), rig.rate, name)
+    uv = tracking.track_filled(video_path, protos, size_wh, max_missing, names, "tracking the mentor video", show_progress, camera)
+    cf = demonstration.extract_cycle(demonstration.validate(uv, name), rate, name)
     return MentorLoop(protos, uv, cf, cyc.sample(cf.cycle, 256))
 
 
@@ -203,10 +210,16 @@ def learn_arms(key, rig: Rig, visual: np.ndarray, config: PipelineConfig) -> lis
 def fit_cpg(mentor_cycle: cyc.Cycle, arms: list, rig: Rig, config: PipelineConfig):
     """Stage 3: the CPG fitted on a few loops of the motor path the inverse
     models map the mentor's loop to (``fit.fit``'s result)."""
+    return fit_motor(mentor_cycle, [a.inverse for a in arms], [e.config.low for e in rig.arm_envs], [e.config.high for e in rig.arm_envs],
+                     rig.rate, config)
+
+
+def fit_motor(mentor_cycle: cyc.Cycle, inverses: list, lows: list, highs: list, rate: float, config: PipelineConfig):
+    """The CPG fitted on ``config.motor_loops`` loops of the motor path that the ``inverses`` (one per arm, its
+    commands clipped to ``lows``..``highs``) map the mentor's loop to, sampled at ``rate`` (``fit.fit``'s result)."""
     with progress.step("fitting the CPG on the motor path", config.progress):
-        motor = motor_loop(mentor_cycle, [a.inverse for a in arms], [e.config.low for e in rig.arm_envs],
-                           [e.config.high for e in rig.arm_envs], int(round(mentor_cycle.period * rig.rate)), config.motor_harmonics)
-        return fit.fit(np.tile(motor, (config.motor_loops, 1)), rig.rate,
+        motor = motor_loop(mentor_cycle, inverses, lows, highs, int(round(mentor_cycle.period * rate)), config.motor_harmonics)
+        return fit.fit(np.tile(motor, (config.motor_loops, 1)), rate,
                        config=fit.default_config(width=config.fit_width, steps=config.fit_steps), seed=config.seed, name="motor path")
 
 

@@ -15,12 +15,12 @@ from cpgjax.vision import marker
 _RGB_OPTION = {"left": "--marker-rgb", "right": "--marker-rgb-right"}
 
 
-def _size_error(video: str, wh, expect_size) -> InputError:
-    return InputError(f"{video} is {wh[0]}x{wh[1]} but the imitator's camera is "
-                      f"{expect_size[0]}x{expect_size[1]}: film the mentor with the same camera")
+def _size_error(video: str, wh, expect_size, camera: str = "the imitator's camera") -> InputError:
+    return InputError(f"{video} is {wh[0]}x{wh[1]} but {camera} is "
+                      f"{expect_size[0]}x{expect_size[1]}: film the mentor with the same camera at the same size")
 
 
-def check_video(video: str, expect_size) -> int:
+def check_video(video: str, expect_size, camera: str = "the imitator's camera") -> int:
     """Fail fast on a video the pipeline cannot use; returns its frame count."""
     import cv2  # OpenCV only when a video is read
 
@@ -32,7 +32,7 @@ def check_video(video: str, expect_size) -> int:
         if not ok:
             raise InputError(f"OpenCV cannot read a frame of {video}: is it a video in a format FFmpeg reads?")
         if bgr.shape[1::-1] != tuple(expect_size):
-            raise _size_error(video, bgr.shape[1::-1], expect_size)
+            raise _size_error(video, bgr.shape[1::-1], expect_size, camera)
         return int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
     finally:
         cap.release()
@@ -51,7 +51,8 @@ def prototypes_of(env, samples: int, seed: int = 0) -> list:
             for s in env.config.markers]
 
 
-def track(video: str, prototypes, expect_size, desc: str = "tracking", show_progress: bool = True) -> np.ndarray:
+def track(video: str, prototypes, expect_size, desc: str = "tracking", show_progress: bool = True,
+          camera: str = "the imitator's camera") -> np.ndarray:
     """Track [T, 2n] of n markers in a video, one colour prototype each
     ((u, v) per marker, side by side), NaN pairs where one was not found."""
     import cv2  # OpenCV only when a video is read
@@ -70,7 +71,7 @@ def track(video: str, prototypes, expect_size, desc: str = "tracking", show_prog
             if not ok:
                 break
             if bgr.shape[1::-1] != tuple(expect_size):
-                raise _size_error(video, bgr.shape[1::-1], expect_size)
+                raise _size_error(video, bgr.shape[1::-1], expect_size, camera)
             rgb = bgr[:, :, ::-1]
             row = []
             for proto in prototypes:
@@ -106,6 +107,7 @@ def fill_gaps(uv: np.ndarray, video: str, max_missing: float, names=("left",)) -
     return out
 
 
-def track_filled(video: str, prototypes, expect_size, max_missing: float, names, desc: str, show_progress: bool = True) -> np.ndarray:
+def track_filled(video: str, prototypes, expect_size, max_missing: float, names, desc: str, show_progress: bool = True,
+                 camera: str = "the imitator's camera") -> np.ndarray:
     """``track`` then ``fill_gaps``: the markers' pixels [T, 2n] in every frame."""
-    return fill_gaps(track(video, prototypes, expect_size, desc, show_progress), video, max_missing, names)
+    return fill_gaps(track(video, prototypes, expect_size, desc, show_progress, camera), video, max_missing, names)

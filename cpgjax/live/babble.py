@@ -81,6 +81,7 @@ def check_out(req: Request, inputs) -> None:
 def header_of(req: Request, path, low, high) -> dict:
     return {"path": np.asarray(path).tolist(), "seed": req.seed, "config": req.config._asdict(),
             "low": [float(x) for x in low], "high": [float(x) for x in high], "camera": req.camera,
+            "prototype": [float(x) for x in np.asarray(req.prototype)],
             "calibration": os.path.abspath(req.calibration), "created": time.time()}
 
 
@@ -122,6 +123,18 @@ def _check_path_in(path, size_wh) -> None:
                          f"{w}x{h} picture: give --centre/--size (or pixel points) inside it")
 
 
+def _with_camera_size(header, data, size, source: str):
+    """A new log's header with the camera's frame size (what ``cpgjax imitate --inverse`` checks a mentor video
+    against); on resume, the camera must give frames of the size the log began with."""
+    if header is not None:
+        return {**header, "camera_size": [int(x) for x in size]}
+    logged = data.header.get("camera_size")
+    if logged is not None and tuple(logged) != tuple(size):
+        raise InputError(f"--camera {source!r} gives {size[0]}x{size[1]} frames but the log began with {logged[0]}x{logged[1]}: "
+                         "resume with the camera (and size) the run began with")
+    return None
+
+
 def babble(req: Request, say=None) -> Outcome:
     kind, port_name, baud = req.device
     cal = calib.load(req.calibration)
@@ -154,6 +167,7 @@ def babble(req: Request, say=None) -> Outcome:
         camera = cam.Camera(cap, detector, kind=cam.kind_of(req.camera), stall=req.camera_stall).start()
         first = _first_frame(camera, req.camera, cam.OPEN_TIMEOUT_S)
         _check_path_in(path, first.size)
+        header = _with_camera_size(header, data, first.size, req.camera)
         port = open_port(port_name, baud)
         os.makedirs(req.out, exist_ok=True)
         preview = pv.Preview(os.path.join(req.out, f"preview-{session}.avi"), 1.0 / camera.period if camera.period else 15.0, path)

@@ -60,7 +60,7 @@ def register(subparsers) -> None:
 def request(args):
     from cpgjax.hardware.cli import parse_device  # pyserial loads with it: only commands that open a port pay
     from cpgjax.imitation import babbling as bab  # JAX and MuJoCo load with it: only `cpgjax babble` pays for them
-    from cpgjax.imitation.cli import parse_rgb  # beside the imitation's other options (it loads nothing heavy itself)
+    from cpgjax.imitation.cli import marker_prototype  # beside the imitation's other options (it loads nothing heavy itself)
     from cpgjax.live import babble, run, settle  # JAX, MuJoCo, OpenCV: only `cpgjax babble` pays for them
 
     if bool(args.out) == bool(args.resume) and not (args.out and args.resume and args.out == args.resume):
@@ -69,7 +69,7 @@ def request(args):
     if resume and any(v is not None for v in (args.path, args.centre, args.size, args.seed, args.neutral)):
         raise InputError("--resume takes the path, the seed and the rule from the log: drop --path, --centre, --size, --seed "
                          "and --neutral")
-    proto = _prototype(args, parse_rgb)
+    proto = marker_prototype(args)
     s = settle.SettleConfig(tol=positive("--settle-tol")(args.settle_tol), window=positive("--settle-window")(args.settle_window),
                             dead=positive("--settle-dead")(args.settle_dead), timeout=positive("--settle-timeout")(args.settle_timeout))
     settings = run.Settings(settle=s, marker_timeout=positive("--marker-timeout")(args.marker_timeout),
@@ -81,17 +81,6 @@ def request(args):
                           args.path or "heart", _pair("--centre")(args.centre) if args.centre else None,
                           positive("--size")(args.size) if args.size else None, 0 if args.seed is None else args.seed,
                           config, settings, proto, positive("--camera-timeout")(args.camera_timeout))
-
-
-def _prototype(args, parse_rgb):
-    import numpy as np  # the prototype is an array (the command line itself needs no NumPy)
-
-    if args.marker_samples:
-        from cpgjax import recording  # the samples file is read like a demo (.npy/.csv)
-        from cpgjax.vision import marker  # the prototype rule lives beside the detector
-
-        return marker.prototype_from_samples(recording.load(args.marker_samples))
-    return np.asarray(parse_rgb(args.marker_rgb), np.float64) * 255
 
 
 def _babble(args) -> int:
