@@ -45,6 +45,7 @@ from cpgjax.hardware import dynamixel as dxl
 from cpgjax.hardware import maestro as ms
 from cpgjax.hardware import step as hstep
 from cpgjax.hardware import streamer
+from cpgjax.live import stream_record  # --record's options (its work loads OpenCV, MuJoCo: only with --record)
 
 DEFAULT_BAUD = {"maestro": 115200, "dynamixel": 57600}
 CHANNELS = {"maestro": (0, 23), "dynamixel": (0, 252)}  # Mini Maestro 24 channels; DYNAMIXEL IDs (253+ reserved/broadcast)
@@ -124,6 +125,7 @@ def register(subparsers) -> None:
     s.add_argument("--feedback-threshold", type=_positive("--feedback-threshold"), default=None, metavar="F",
                    help="with --feedback: how far off its command (a fraction of the joint's calibrated range, "
                         "default 0.05) a joint must be for the CPG to take the measured state")
+    stream_record.add_options(s)
     add_base_option(s)
     s.set_defaults(func=_stream)
 
@@ -253,9 +255,13 @@ def _stdin_control(q: "queue.Queue"):
 
 def _stream(args) -> int:
     kind, path, baud = parse_device(args.device)
+    stream_record.check_args(args)
     _check_stream_outputs(args)
     model, cal, cfg = _stream_inputs(args, kind, baud)
     control = _control(args.control)
+    if args.record is not None:  # film the puppet meanwhile and compare its loop with the mentor's
+        return stream_record.stream(args, model, cal, cfg, lambda c, on_tick: _play(args, path, baud, model, cal, c, control, on_tick),
+                                    lambda r: _report(args, cal, r))
     res = _play(args, path, baud, model, cal, cfg, control)
     _report(args, cal, res)
     return res.code
@@ -320,7 +326,7 @@ def _warn(line):
     print(f"cpgjax: warning: {line}", file=sys.stderr, flush=True)
 
 
-def _play(args, path: str, baud: int, model, cal, cfg, control):
+def _play(args, path: str, baud: int, model, cal, cfg, control, on_tick=None):
     """Run the stream with SIGINT/SIGTERM as stop requests, on the port (or a DryPort), logging if asked."""
     stop = streamer.Stop()
     old = {sig: signal.signal(sig, lambda n, f: stop.request(signal.Signals(n).name)) for sig in (signal.SIGINT, signal.SIGTERM)}
@@ -333,7 +339,7 @@ def _play(args, path: str, baud: int, model, cal, cfg, control):
                 port = streamer.DryPort(log)
             elif log is not None:
                 port = _LoggedPort(port, log)
-            return streamer.run(model, cal, port, cfg, stop=stop, control=control, warn=_warn)
+            return streamer.run(model, cal, port, cfg, stop=stop, control=control, on_tick=on_tick, warn=_warn)
         finally:
             if port is not None:
                 try:
