@@ -11,6 +11,7 @@ from cpgjax import model as model_io
 from cpgjax.network import io as network_io
 from cpgjax.cli_args import MAX_CHECK_GRID, PLOT_SUFFIXES, add_base_option, dump_json, open_model, positive, seed_arg
 from cpgjax.errors import InputError
+from cpgjax.live import demo_cli
 from cpgjax.simulate import simulate
 
 
@@ -153,6 +154,9 @@ def cmd_trust_base(args) -> int:
 
 
 def cmd_demo(args) -> int:
+    rig = demo_cli.demo_of(args)
+    if rig is not None:
+        return _demo_rig(args.out, rig)
     from cpgjax.imitation import pipeline  # MuJoCo, MJX and OpenCV (~3 s) only for the demo
 
     out = args.out
@@ -160,6 +164,14 @@ def cmd_demo(args) -> int:
     os.makedirs(out, exist_ok=True)
     summary = pipeline.demo(out, config=pipeline.default_config(limbs=args.limbs))
     print(pipeline.format_summary(summary))
+    return 0
+
+
+def _demo_rig(out: str, rig) -> int:
+    from cpgjax.live import demo  # MuJoCo, MJX, OpenCV and the rig only for demo --rig
+
+    files.check_out_dir(out, (), demo.OUTPUT_FILES)
+    print(demo.format_summary(demo.run(out, rig)))
     return 0
 
 
@@ -205,4 +217,5 @@ def register(sub) -> None:
     p = sub.add_parser("demo", help="run the main demo (seed Fig. 1/8): a scripted mentor draws a heart with the puppet's palm, the imitator babbles, learns a CPG and reproduces it")
     p.add_argument("--out", default="cpgjax-demo", help="output folder (default ./cpgjax-demo)")
     p.add_argument("--limbs", default="left", choices=("left", "both"), help="left palm (default) or both palms, mirrored hearts")
+    demo_cli.add_options(p)
     p.set_defaults(func=cmd_demo)

@@ -93,6 +93,17 @@ def test_only_the_ticks_that_played_the_cpg_count():
     assert np.allclose(q, [[-0.5, 0.5], [-100, 100]])
 
 
+def test_the_ramp_onto_the_cpg_ends_with_the_first_run_of_slew_limited_ticks():
+    bound = np.array([0.001, 0.002])
+    q = [np.array([0.0, 0.0])]
+    for k in range(1, 200):  # slewing at the bound for 50 ticks, then a slow CPG, then one fast stretch
+        step = bound if k <= 50 else (bound * 0.5 if not 120 <= k < 125 else bound)
+        q.append(q[-1] + step * np.sign(np.sin(k / 20.0) + 2))
+    ticks = [(0.01 * k, k, x) for k, x in enumerate(q)]
+    assert rec_io.caught_up(ticks, bound) == pytest.approx(0.50)  # not the fast stretch at 1.2 s
+    assert rec_io.caught_up([(0.0, 0, np.zeros(2)), (0.01, 1, np.zeros(2))], bound) == 0.0  # no ramp at all
+
+
 # ---------------------------------------------------------------- the babbling folder
 
 
@@ -157,3 +168,43 @@ def test_stream_record_options_are_checked_before_anything_opens(tmp_path, capsy
     argv = ["stream", str(tmp_path / "none.npz"), "--device", "maestro:/dev/null", "--calibration", str(tmp_path / "none.toml")]
     assert cli.main(argv + [a.format(tmp=tmp_path) for a in extra]) == 2
     _one_line_error(capsys, pattern)
+
+
+def test_demo_rig_options_are_checked_before_anything_starts(tmp_path, capsys):
+    assert cli.main(["demo", "--out", str(tmp_path / "d"), "--trials", "5"]) == 2
+    _one_line_error(capsys, "--trials only go with --rig")
+    assert cli.main(["demo", "--rig", "--limbs", "both", "--out", str(tmp_path / "d")]) == 2
+    _one_line_error(capsys, "drop --limbs both")
+    assert cli.main(["demo", "--rig", "--time-factor", "9", "--out", str(tmp_path / "d")]) == 2
+    _one_line_error(capsys, "time factor 9.0 must be a number in \\(0, 4\\]")
+    assert not os.path.exists(tmp_path / "d")
+
+
+# ---------------------------------------------------------------- on the rig
+
+
+@pytest.mark.slow
+def test_demo_rig_shrunk_runs_the_whole_real_robot_path_and_reports_the_imitator_against_the_mentor(tmp_path):
+    """A small ellipse at the demo's place, 300 trials at most, the rig at 4x: babbling over the pty and
+    the MJPEG stream, imitate --inverse, the CPG streamed over the pty while the rig's stream is filmed."""
+    from cpgjax.imitation import mentor as mt
+    from cpgjax.live import demo
+
+    out = str(tmp_path / "demo")
+    d = demo.RigDemo(time_factor=4.0, trials=300, inverse_steps=800, fit_steps=1000, progress=False,
+                     mentor=mt.default_config(shape="ellipse", size=14.0, period=2.0, loops=4.0))
+    s = demo.run(out, d)
+    for name in ("mentor.mp4", "imitator.mp4", "report.json", "fig8.png", "cpg.npz", "babble/inverse.npz", "babble/babble.jsonl"):
+        assert os.path.isfile(os.path.join(out, name)), name
+    rep = json.load(open(os.path.join(out, "report.json")))
+    assert rep == json.loads(json.dumps(s, default=float))
+    assert rep["babbling"]["swept"] and rep["inverse"]["kind"] == "rig" and rep["inverse"]["camera_size"] == [640, 480]
+    c = rep["imitator_tracked"]
+    # The rig at 4x films 15 wall frames a second: under 4 a puppet second, so the loose bounds of a shrunk run.
+    assert c["nrmse"] < 0.25 and c["period_error"] < 0.1 and rep["camera"]["frames"] > 20, c
+    assert rep["stream"]["reason"] == "duration reached" and rep["stream"]["released"]
+    import cv2  # OpenCV reads the imitator's video back
+
+    cap = cv2.VideoCapture(os.path.join(out, "imitator.mp4"))
+    assert cap.read()[1].shape == (480, 640, 3) and abs(cap.get(cv2.CAP_PROP_FPS) - 20.0) < 0.01
+    assert not any(f.startswith(".camera-recording") for f in os.listdir(out))

@@ -260,7 +260,7 @@ def _stream(args) -> int:
     model, cal, cfg = _stream_inputs(args, kind, baud)
     control = _control(args.control)
     if args.record is not None:  # film the puppet meanwhile and compare its loop with the mentor's
-        return stream_record.stream(args, model, cal, cfg, lambda c, on_tick: _play(args, path, baud, model, cal, c, control, on_tick),
+        return stream_record.stream(args, model, cal, cfg, lambda c, cal_, on_tick: _play(args, path, baud, model, cal_, c, control, on_tick),
                                     lambda r: _report(args, cal, r))
     res = _play(args, path, baud, model, cal, cfg, control)
     _report(args, cal, res)

@@ -33,10 +33,18 @@ def joint_columns(cal, dim: int) -> list:
     return [joint.index(k) for k in range(dim)]
 
 
-def measure(rec: rec_io.Recording, mentor, model, cal, motion_slots, factor: float, max_missing: float = 0.25) -> dict:
+def slew_bound(cal, factor: float, rate_hz: float) -> np.ndarray:
+    """Per servo the largest command step of one tick (its ``max_speed`` on a rig at ``factor``)."""
+    return calib.table(cal).max_speed * factor / rate_hz
+
+
+def measure(rec: rec_io.Recording, mentor, model, cal, motion_slots, factor: float, rate_hz: float,
+            max_missing: float = 0.25) -> dict:
     """The filmed run at the mentor's rate: tracked path, frames shown, commands, the comparison."""
     rate = mentor.rate
     t0, t1 = rec_io.playing(rec.ticks, motion_slots)
+    # From one loop after the ramp onto the CPG (the strings' swing from it dies out): the loop the CPG plays.
+    t0 = max(t0, rec_io.caught_up(rec.ticks, slew_bound(cal, factor, rate_hz)) + model.period / factor)
     at = rec_io.grid(t0, t1, rate, factor)
     uv, idx = rec_io.resample(rec.times, rec.uv, at, max_missing)
     per = int(round(model.period * rate))
@@ -51,7 +59,7 @@ def measure(rec: rec_io.Recording, mentor, model, cal, motion_slots, factor: flo
 
 
 def raise_short(seconds: float, period: float):
-    raise InputError(f"the CPG played {seconds:.1f} s of the puppet's time, under three loops of {period:.2f} s: "
+    raise InputError(f"the CPG played {seconds:.1f} s of the puppet's time once on its loop, under three loops of {period:.2f} s: "
                      "give a longer --duration (or none: five loops)")
 
 

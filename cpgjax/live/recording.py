@@ -68,6 +68,20 @@ def playing(ticks: list, motion_slots: int | None):
     return times[0], times[-1]
 
 
+def caught_up(ticks: list, bound) -> float:
+    """Wall time of the first tick from which no servo's command moved by its slew ``bound`` [N] (per tick): the
+    stream's ramp from where the servos were onto the CPG is over (the CPG itself slews below the bound)."""
+    q = np.asarray([x[2] for x in ticks])
+    step = np.abs(np.diff(q, axis=0))
+    limited = np.flatnonzero(np.any(step >= 0.99 * np.asarray(bound), axis=1))
+    first = 0 if len(limited) == 0 else int(limited[0])
+    # the ramp is the first run of slew-limited ticks; later ones (a fast stretch of the CPG) do not count
+    run = first
+    while run + 1 < len(step) and np.any(step[run + 1] >= 0.99 * np.asarray(bound)):
+        run += 1
+    return ticks[min(run + 1, len(ticks) - 1)][0] if len(limited) else ticks[0][0]
+
+
 def grid(t0: float, t1: float, rate: float, factor: float) -> np.ndarray:
     """Wall times of samples every 1/``rate`` s of the puppet's time (``factor`` puppet s per wall s) in [t0, t1]."""
     n = int(np.floor((t1 - t0) * factor * rate)) + 1

@@ -9,7 +9,9 @@ after the stream's own telemetry line, one line on stderr gives the nRMSE and th
 
 ``--time-factor F`` is the puppet's time per wall second (a ``cpgjax rig --time-factor F``; 1 for a real
 puppet): the CPG plays F times faster on the wall clock and the recording's times are scaled by F, so
-the loop is compared in the puppet's time. Without ``--duration`` the CPG plays five of its loops.
+the loop is compared in the puppet's time; the calibration's ``max_speed`` is scaled by F too (the rig's
+servos slew at their speed in the puppet's time). Without ``--duration`` the CPG plays six of its loops; the
+measured ones start a loop after the ramp onto the CPG.
 """
 from __future__ import annotations
 
@@ -19,7 +21,7 @@ import sys
 from cpgjax.cli_args import positive
 from cpgjax.errors import InputError
 
-LOOPS = 5.0  # loops played without --duration: the steady two after the start's transient, and room
+LOOPS = 6.0  # loops played without --duration: the ramp onto the CPG, one loop for the swing to die out, three or more measured
 MAX_TIME_FACTOR = 4.0
 
 
@@ -57,8 +59,13 @@ def time_factor(args) -> float:
     return f
 
 
+def rig_time(cal, factor: float):
+    """The calibration on a rig at ``factor`` puppet s per wall s: its servos slew ``factor`` times faster on the wall clock."""
+    return cal._replace(servos=tuple(s._replace(max_speed=s.max_speed * factor) for s in cal.servos))
+
+
 def stream(args, model, cal, cfg, play, report) -> int:
-    """Check, open the camera, track the mentor; ``play(cfg, on_tick)`` the stream while filming; ``report(result)``
+    """Check, open the camera, track the mentor; ``play(cfg, cal, on_tick)`` the stream while filming; ``report(result)``
     (the stream's own lines); then the comparison. Returns the exit status."""
     from cpgjax import files  # the work of --record loads MuJoCo, JAX and OpenCV: only with --record
     from cpgjax.imitation import pipeline  # MuJoCo, JAX: only with --record
@@ -89,7 +96,7 @@ def stream(args, model, cal, cfg, play, report) -> int:
         os.makedirs(args.record, exist_ok=True)
         rec = rec_io.Recording(args.record, fps=15.0)
         camera.on_frame = rec.on_frame
-        res = play(cfg, rec.on_tick)
+        res = play(cfg, rig_time(cal, factor), rec.on_tick)
         camera.on_frame = None
         rec.close()
         lost = camera.lost
@@ -99,9 +106,10 @@ def stream(args, model, cal, cfg, play, report) -> int:
     try:
         if lost is not None:
             raise InputError(f"camera lost while the CPG played ({lost}): no comparison")
-        m = imitator.measure(rec, mentor, model, cal, int(round(cfg.duration * cfg.rate)), factor, config.max_missing)
+        m = imitator.measure(rec, mentor, model, cal, int(round(cfg.duration * cfg.rate)), factor, cfg.rate, config.max_missing)
         pipeline.copy_mentor(args.mentor, args.record)
-        out = imitator.write(args.record, m, mentor, model, factor, res.telemetry.summary())
+        out = imitator.write(args.record, m, mentor, model, factor,
+                              {**res.telemetry.summary(), "reason": res.reason, "rested": res.rested, "released": res.released})
     except InputError as e:
         print(f"cpgjax: record: {e}", file=sys.stderr, flush=True)
         return res.code or 1
