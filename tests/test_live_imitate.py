@@ -93,6 +93,25 @@ def test_only_the_ticks_that_played_the_cpg_count():
     assert np.allclose(q, [[-0.5, 0.5], [-100, 100]])
 
 
+def test_the_recorded_frames_become_a_video_at_the_samples_rate(tmp_path):
+    import cv2
+    from cpgjax.live.camera import Frame
+
+    rec = rec_io.Recording(str(tmp_path), fps=15.0)
+    for i in range(4):
+        img = np.full((48, 64, 3), 40 * i, np.uint8)
+        rec.on_frame(Frame(i + 1, 0.1 * i, (float(i), 2.0) if i != 2 else None, (64, 48)), img)
+    rec.close()
+    rec.on_frame(Frame(5, 0.5, None, (64, 48)), img)  # a frame after the close is dropped
+    assert np.allclose(rec.times, [0.0, 0.1, 0.2, 0.3]) and rec.uv[2] is None and rec.size == (64, 48)
+    n = rec_io.write_video(rec.avi, np.array([0, 0, 1, 3, 3]), str(tmp_path / "imitator.mp4"), 20.0)
+    cap = cv2.VideoCapture(str(tmp_path / "imitator.mp4"))
+    grey = [cap.read()[1][..., 0].mean() for _ in range(n)]
+    assert n == 5 and np.allclose(grey, [0, 0, 40, 120, 120], atol=6) and cap.get(cv2.CAP_PROP_FPS) == 20.0
+    rec.remove()
+    assert not os.path.exists(rec.avi)
+
+
 def test_the_ramp_onto_the_cpg_ends_with_the_first_run_of_slew_limited_ticks():
     bound = np.array([0.001, 0.002])
     q = [np.array([0.0, 0.0])]

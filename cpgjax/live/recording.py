@@ -11,12 +11,12 @@ puppet's time, as the simulated pipeline films it.
 from __future__ import annotations
 
 import os
-import threading
 import time
 
 import numpy as np
 
 from cpgjax.errors import InputError
+from cpgjax.live.preview import FrameFile
 
 
 class Recording:
@@ -24,25 +24,16 @@ class Recording:
 
     def __init__(self, folder: str, fps: float = 15.0, clock=time.monotonic):
         self.avi = os.path.join(folder, ".camera-recording.avi")
-        self.fps, self.clock = float(fps), clock
+        self.clock = clock
         self.times: list = []  # arrival time of every frame (the camera's clock: time.monotonic)
         self.uv: list = []  # (u, v) or None per frame
         self.ticks: list = []  # (time, tick slot, servo commands) per stream tick
         self.size = None
-        self.writer = None
-        self.lock = threading.Lock()
-        self.closed = False
+        self.out = FrameFile(self.avi, fps)
 
     def on_frame(self, frame, bgr) -> None:
-        import cv2  # OpenCV only when a camera is filmed
-
-        with self.lock:
-            if self.closed:
-                return
-            if self.writer is None:
-                self.size = tuple(frame.size)
-                self.writer = cv2.VideoWriter(self.avi, cv2.VideoWriter_fourcc(*"MJPG"), self.fps, self.size)
-            self.writer.write(bgr)
+        if self.out.write(bgr, frame.size):
+            self.size = tuple(frame.size)
             self.times.append(frame.t)
             self.uv.append(frame.uv)
 
@@ -50,10 +41,7 @@ class Recording:
         self.ticks.append((self.clock(), int(k), np.array(q_cmd, np.float64)))
 
     def close(self) -> None:
-        with self.lock:
-            self.closed = True
-            if self.writer is not None:
-                self.writer.release()
+        self.out.close()
 
     def remove(self) -> None:
         if os.path.exists(self.avi):
