@@ -7,6 +7,7 @@ shrunk (a small loop, few trials, the rig at 4x), end to end over the pty and th
 import json
 import os
 import re
+import time
 
 import numpy as np
 import pytest
@@ -88,7 +89,7 @@ def test_a_recording_that_mostly_lost_the_marker_is_one_line():
 
 def test_only_the_ticks_that_played_the_cpg_count():
     ticks = [(0.01 * k, k, np.array([k, -k], float)) for k in range(300)]
-    assert rec_io.playing(ticks, 200) == (0.0, 1.99)  # slots 200.. are the ramp to rest
+    assert rec_io.playing(ticks, 200) == (0.0, 1.99)  # ticks 200.. are the ramp to rest
     q = rec_io.commands_at(ticks, np.array([0.005, 1.0]), [1, 0])
     assert np.allclose(q, [[-0.5, 0.5], [-100, 100]])
 
@@ -140,6 +141,14 @@ def test_a_babbling_folder_records_its_cameras_size_and_an_old_one_is_read_from_
     assert imitate.babbled(_babble_dir(tmp_path / "old", with_size=False, preview=(176, 144))).camera_size == (176, 144)
     with pytest.raises(InputError, match="does not record the camera's frame size"):
         imitate.babbled(_babble_dir(tmp_path / "older", with_size=False))
+    sim = _babble_dir(tmp_path / "sim")  # a simulated run's folder: an inverse model and the pipeline's report, no log
+    os.remove(os.path.join(sim, "babble.jsonl"))
+    with pytest.raises(InputError, match="neither a babble.jsonl .* nor a report.json of a simulated babbling"):
+        imitate.babbled(sim)
+    with open(os.path.join(sim, "report.json"), "w") as f:
+        json.dump({"babbling": {"finished": 8}}, f)
+    b = imitate.babbled(sim)
+    assert b.kind == "simulated" and b.camera_size == (640, 480) and b.prototype is None and b.path is None
 
 
 @pytest.mark.parametrize("case, pattern", [
@@ -202,28 +211,61 @@ def test_demo_rig_options_are_checked_before_anything_starts(tmp_path, capsys):
 # ---------------------------------------------------------------- on the rig
 
 
-@pytest.mark.slow
-def test_demo_rig_shrunk_runs_the_whole_real_robot_path_and_reports_the_imitator_against_the_mentor(tmp_path):
-    """A small ellipse at the demo's place, 300 trials at most, the rig at 4x: babbling over the pty and
-    the MJPEG stream, imitate --inverse, the CPG streamed over the pty while the rig's stream is filmed."""
+@pytest.fixture(scope="module")
+def rig_demo(tmp_path_factory):
+    """`cpgjax demo --rig` shrunk: a small ellipse at the demo's place, 400 trials at most, the rig at 4x. Seed 2's
+    random start has both strings taut, 14 px below the ellipse (every move shows in the picture): on a loaded
+    host seed 0's start, where the hand's string hangs slack, once met no approach goal in 300 trials."""
     from cpgjax.imitation import mentor as mt
     from cpgjax.live import demo
 
-    out = str(tmp_path / "demo")
-    d = demo.RigDemo(time_factor=4.0, trials=300, inverse_steps=800, fit_steps=1000, progress=False,
-                     mentor=mt.default_config(shape="ellipse", size=14.0, period=2.0, loops=4.0))
-    s = demo.run(out, d)
+    out = str(tmp_path_factory.mktemp("rig") / "demo")
+    d = demo.RigDemo(time_factor=4.0, trials=400, seed=2, inverse_steps=800, fit_steps=1000, progress=False,
+                     mentor=mt.default_config(shape="ellipse", size=14.0, period=4.0, loops=4.0))
+    return out, demo.run(out, d)
+
+
+@pytest.mark.slow
+def test_demo_rig_shrunk_runs_the_whole_real_robot_path_and_reports_the_imitator_against_the_mentor(rig_demo):
+    """Babbling over the pty and the MJPEG stream, imitate --inverse, the CPG streamed over the pty while
+    the rig's stream is filmed: the outputs `cpgjax demo` writes, and the imitator's loop near the mentor's."""
+    out, s = rig_demo
     for name in ("mentor.mp4", "imitator.mp4", "report.json", "fig8.png", "cpg.npz", "babble/inverse.npz", "babble/babble.jsonl"):
         assert os.path.isfile(os.path.join(out, name)), name
     rep = json.load(open(os.path.join(out, "report.json")))
     assert rep == json.loads(json.dumps(s, default=float))
     assert rep["babbling"]["swept"] and rep["inverse"]["kind"] == "rig" and rep["inverse"]["camera_size"] == [640, 480]
     c = rep["imitator_tracked"]
-    # The rig at 4x films 15 wall frames a second: under 4 a puppet second, so the loose bounds of a shrunk run.
-    assert c["nrmse"] < 0.25 and c["period_error"] < 0.1 and rep["camera"]["frames"] > 20, c
+    # At 4x the rig films its 15 wall frames a second, under 4 a puppet second: the loose bounds of a shrunk run.
+    assert c["nrmse"] < 0.15 and c["period_error"] < 0.05 and rep["camera"]["frames"] > 20, c
     assert rep["stream"]["reason"] == "duration reached" and rep["stream"]["released"]
     import cv2  # OpenCV reads the imitator's video back
 
     cap = cv2.VideoCapture(os.path.join(out, "imitator.mp4"))
     assert cap.read()[1].shape == (480, 640, 3) and abs(cap.get(cv2.CAP_PROP_FPS) - 20.0) < 0.01
     assert not any(f.startswith(".camera-recording") for f in os.listdir(out))
+
+
+@pytest.mark.slow
+def test_a_camera_dropped_while_the_cpg_plays_ends_the_record_in_one_line_and_the_servos_rest(rig_demo, tmp_path):
+    import subprocess
+    import sys
+    from cpgjax.rig import config as rc
+    from cpgjax.rig.rig import Rig
+
+    out, _ = rig_demo
+    with Rig(rc.default_config(time_factor=4.0)) as r:
+        argv = [sys.executable, "-m", "cpgjax.cli", "stream", os.path.join(out, "cpg.npz"), "--device", r.device, "--calibration",
+                r.calibration_path, "--record", str(tmp_path / "rec"), "--camera", r.url, "--mentor", os.path.join(out, "mentor.mp4"),
+                "--marker-samples", os.path.join(out, "marker_samples.npy"), "--time-factor", "4", "--duration", "6"]
+        p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        end = time.monotonic() + 60
+        while r.maestro.target_packets < 100 and time.monotonic() < end:  # the stream has played for a second
+            time.sleep(0.1)
+        r.drop_camera()
+        _, err = p.communicate(timeout=60)
+        assert r.maestro.released
+    lines = err.strip().splitlines()
+    assert p.returncode == 1 and "Traceback" not in err, err
+    assert "ramped to rest and released 2 servo(s)" in lines[-2] and lines[-1].startswith("cpgjax: record: camera lost while the CPG played"), err
+    assert not os.path.exists(tmp_path / "rec" / "report.json")

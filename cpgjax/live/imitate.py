@@ -101,10 +101,8 @@ def _simulated(folder: str, inverse, report: dict) -> Babbled:
         raise InputError(f"--inverse {folder!r} has an {INVERSE_NAME} but neither a babble.jsonl (cpgjax babble) nor a report.json "
                          "of a simulated babbling (cpgjax imitate): give the folder one of them wrote")
     d = menv.default_config()
-    cfg = pipeline.default_config()
-    env = pipeline.make_env(cfg)
     return Babbled(folder, "simulated", inverse, np.asarray(d.low, np.float64), np.asarray(d.high, np.float64),
-                   tuple(puppet.camera_size(env.mj_model)), None, None, report)
+                   tuple(puppet.camera_size(menv.mj_model(d))), None, None, report)
 
 
 def mentor_rate(video: str) -> float:

@@ -38,11 +38,11 @@ def slew_bound(cal, factor: float, rate_hz: float) -> np.ndarray:
     return calib.table(cal).max_speed * factor / rate_hz
 
 
-def measure(rec: rec_io.Recording, mentor, model, cal, motion_slots, factor: float, rate_hz: float,
+def measure(rec: rec_io.Recording, mentor, model, cal, motion_ticks: int, factor: float, rate_hz: float,
             max_missing: float = 0.25) -> dict:
     """The filmed run at the mentor's rate: tracked path, frames shown, commands, the comparison."""
     rate = mentor.rate
-    t0, t1 = rec_io.playing(rec.ticks, motion_slots)
+    t0, t1 = rec_io.playing(rec.ticks, motion_ticks)
     # From one loop after the ramp onto the CPG (the strings' swing from it dies out): the loop the CPG plays.
     t0 = max(t0, rec_io.caught_up(rec.ticks, slew_bound(cal, factor, rate_hz)) + model.period / factor)
     at = rec_io.grid(t0, t1, rate, factor)

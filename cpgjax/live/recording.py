@@ -48,9 +48,10 @@ class Recording:
             os.remove(self.avi)
 
 
-def playing(ticks: list, motion_slots: int | None):
-    """(first, last) wall time of the ticks that played the CPG (slots below ``motion_slots``; None: all)."""
-    times = [t for t, k, _ in ticks if motion_slots is None or k < motion_slots]
+def playing(ticks: list, motion_ticks: int | None):
+    """(first, last) wall time of the ticks that played the CPG: the first ``motion_ticks`` (None: all; the
+    others are the ramp to rest)."""
+    times = [t for t, _, _ in ticks[:motion_ticks]]
     if len(times) < 2:
         raise InputError("the stream played too few ticks to film: give a longer --duration")
     return times[0], times[-1]

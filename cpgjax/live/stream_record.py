@@ -96,7 +96,12 @@ def stream(args, model, cal, cfg, play, report) -> int:
         os.makedirs(args.record, exist_ok=True)
         rec = rec_io.Recording(args.record, fps=15.0)
         camera.on_frame = rec.on_frame
-        res = play(cfg, rig_time(cal, factor), rec.on_tick)
+        try:
+            res = play(cfg, rig_time(cal, factor), rec.on_tick)
+        except BaseException:
+            rec.close()
+            rec.remove()
+            raise
         camera.on_frame = None
         rec.close()
         lost = camera.lost
@@ -106,7 +111,7 @@ def stream(args, model, cal, cfg, play, report) -> int:
     try:
         if lost is not None:
             raise InputError(f"camera lost while the CPG played ({lost}): no comparison")
-        m = imitator.measure(rec, mentor, model, cal, int(round(cfg.duration * cfg.rate)), factor, cfg.rate, config.max_missing)
+        m = imitator.measure(rec, mentor, model, cal, res.telemetry.motion_ticks, factor, cfg.rate, config.max_missing)
         pipeline.copy_mentor(args.mentor, args.record)
         out = imitator.write(args.record, m, mentor, model, factor,
                               {**res.telemetry.summary(), "reason": res.reason, "rested": res.rested, "released": res.released})
