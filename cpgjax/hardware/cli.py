@@ -4,11 +4,14 @@
     cpgjax calibrate --device maestro:/dev/ttyACM0 --channel 3      (jog one servo from stdin)
     cpgjax stream MODEL --device maestro:/dev/ttyACM0 --calibration servos.toml
                   [--rate HZ] [--duration S] [--speed X] [--amplitude X] [--dry-run] [--base FILE.py]
-                  [--feedback [--feedback-threshold F]]
+                  [--feedback [--feedback-threshold F]] [--record DIR --camera SOURCE --mentor VIDEO]
 
 ``--feedback`` (DYNAMIXEL only) reads the servos' present positions every tick
 and lets a limb held away from its command hold the CPG there
 (``stream_feedback``).
+
+``--record DIR`` films the puppet meanwhile and reports its loop against the
+mentor's (``cpgjax.live.stream_record``; docs/real-puppet.md).
 
 ``--base FILE.py`` opens a model fitted on a user's oscillator (checked against
 the source hash the model stores; see ``cpgjax trust-base``).

@@ -70,6 +70,7 @@ class Fig8Inputs(NamedTuple):
     imitator_uv: np.ndarray  # [T', 2n] the imitator's steady tracked path
     names: tuple = ("left",)  # the limbs
     servos: tuple = ((0, 1),)  # per limb its actuator indices (for the labels)
+    start: str = "the random start"  # where ``q_play`` begins (the labels say it)
 
 
 def _shots(fig, cell, f: Fig8Inputs, frames, title: str, cols: int):
@@ -91,22 +92,22 @@ def _palm_panel(ax, ref, imitated, title: str):
     ax.set_title(title)
 
 
-def _servo_panel(ax, q_play, rate: float, labels):
+def _servo_panel(ax, q_play, rate: float, labels, start: str):
     t = np.arange(len(q_play)) / rate
     for i, lab in enumerate([f"{lab} servo" for limb in labels for lab in limb][: q_play.shape[1]]):
         ax.plot(t, 100 * q_play[:, i], label=lab)
-    ax.set_xlabel("time from the random start, s")
+    ax.set_xlabel(f"time from {start}, s")
     ax.set_ylabel("string reeled in, cm")
     ax.legend(fontsize="small")
     ax.set_title("motor action played by the CPG")
 
 
-def _cpg_panel(ax, demo, ref, q_play, a: int, b: int, labels, title: str):
+def _cpg_panel(ax, demo, ref, q_play, a: int, b: int, labels, title: str, start: str):
     """The motor path, the CPG's limit cycle and the run from the random
     start in the plane of CPG coordinates a, b (cm)."""
     ax.plot(100 * np.r_[demo[:, a], demo[:1, a]], 100 * np.r_[demo[:, b], demo[:1, b]], color="tab:blue", lw=2, label="motor path (inverse model)")
     ax.plot(100 * ref[:, a], 100 * ref[:, b], color="tab:orange", lw=1.2, label="CPG limit cycle")
-    ax.plot(100 * q_play[:, a], 100 * q_play[:, b], color="tab:red", lw=0.7, alpha=0.8, label="from the random start")
+    ax.plot(100 * q_play[:, a], 100 * q_play[:, b], color="tab:red", lw=0.7, alpha=0.8, label=f"from {start}")
     ax.plot(100 * q_play[0, a], 100 * q_play[0, b], "o", color="tab:red", ms=4)
     ax.set_xlabel(f"{labels[0]}, cm")
     ax.set_ylabel(f"{labels[1]}, cm")
@@ -139,12 +140,12 @@ def fig8(path_png: str, f: Fig8Inputs):
     for k, name in enumerate(f.names):
         _palm_panel(fig.add_subplot(gs[1, 2 * k: 2 * k + 2]), f.mentor_uv[:, 2 * k: 2 * k + 2], f.imitator_uv[:, 2 * k: 2 * k + 2],
                     f"{name} palm in the camera image" if many else "palm in the camera image")
-    _servo_panel(fig.add_subplot(gs[1, 2 * n: 2 * n + 2]), f.q_play, f.rate, labels)
+    _servo_panel(fig.add_subplot(gs[1, 2 * n: 2 * n + 2]), f.q_play, f.rate, labels, f.start)
     demo = cyc.sample(model.cycle, 512)
     ref = basin.reference_cycle(model)
     for k, name in enumerate(f.names):
         _cpg_panel(fig.add_subplot(gs[1, 2 * (n + 1 + k): 2 * (n + 2 + k)]), demo, ref, f.q_play, 2 * k, 2 * k + 1, labels[k],
-                   f"{name} arm's motor action in the {model.dim}-D CPG" if many else "motor action embedded in the CPG")
+                   f"{name} arm's motor action in the {model.dim}-D CPG" if many else "motor action embedded in the CPG", f.start)
     fig.suptitle("cpgjax imitation (seed Fig. 8 analog)" + (f": {' and '.join(f.names)} palms" if many else ""))
     fig.tight_layout()
     plots.savefig(fig, path_png)

@@ -74,7 +74,7 @@ def write(out_dir: str, m: dict, mentor, model, factor: float, telemetry: dict) 
     mentor_start = min(int(round(loop.fit.transient_s * rate)) + per, max(0, len(loop.uv) - per))
     figures.fig8(os.path.join(out_dir, "fig8.png"),
                  figures.Fig8Inputs(mentor.video, video, mentor_start, m["steady_from"], model.period, rate, FRAME_EVERY_S, box, model,
-                                    m["q"], loop.visual, m["uv"][m["steady_from"]:]))
+                                    m["q"], loop.visual, m["uv"][m["steady_from"]:], start="a loop after the ramp onto the CPG"))
     comp = m["comparison"]
     report = {"mentor_video": os.path.abspath(mentor.video), "out_dir": os.path.abspath(out_dir), "rate": float(rate),
               "time_factor": float(factor), "mentor": mentor_summary(loop, rate),
