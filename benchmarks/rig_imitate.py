@@ -4,6 +4,7 @@ mentor's (targets: nRMSE <= 5 %, period within 2 %).
 
     python benchmarks/rig_imitate.py --inverse BABBLE_DIR [--mentor VIDEO] [--runs N] [--time-factor F] [--json OUT.json]
     python benchmarks/rig_imitate.py --demo [--time-factor F] [--json OUT.json]     # the whole `cpgjax demo --rig`
+    (both: [--keep DIR] keeps the runs' folders)
 
 With --inverse: the mentor (default: `cpgjax mentor`'s heart, filmed anew) is imitated once with the babbled
 inverse model; then each run streams the CPG onto a fresh rig (`cpgjax rig` in this process) and records it.
@@ -83,10 +84,13 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--time-factor", type=float, default=1.0)
     ap.add_argument("--json")
+    ap.add_argument("--keep", metavar="DIR", help="keep the runs' folders (videos, fig8.png, reports) in DIR")
     args = ap.parse_args()
     if bool(args.inverse) == bool(args.demo):
         raise SystemExit("give --inverse DIR or --demo")
-    with tempfile.TemporaryDirectory(prefix="cpgjax-rig-imitate-") as out:
+    with tempfile.TemporaryDirectory(prefix="cpgjax-rig-imitate-") as tmp:
+        out = args.keep or tmp
+        os.makedirs(out, exist_ok=True)
         res = demo_run(args, out) if args.demo else stream_runs(args, out)
     res.update(time_factor=args.time_factor, host_cpus=os.cpu_count(), date=time.strftime("%Y-%m-%d"))
     if args.json:
