@@ -206,6 +206,10 @@ def test_demo_rig_options_are_checked_before_anything_starts(tmp_path, capsys):
     assert cli.main(["demo", "--rig", "--time-factor", "9", "--out", str(tmp_path / "d")]) == 2
     _one_line_error(capsys, "time factor 9.0 must be a number in \\(0, 4\\]")
     assert not os.path.exists(tmp_path / "d")
+    os.makedirs(tmp_path / "d" / "babble")
+    (tmp_path / "d" / "babble" / "babble.jsonl").write_text("{}\n")
+    assert cli.main(["demo", "--rig", "--out", str(tmp_path / "d")]) == 2
+    _one_line_error(capsys, "holds an earlier run's babbling: give demo --rig a new --out folder")
 
 
 # ---------------------------------------------------------------- on the rig

@@ -101,6 +101,9 @@ def run(out_dir: str, demo: RigDemo | None = None) -> dict:
 
     demo = RigDemo() if demo is None else demo
     rc.check(rc.default_config(time_factor=demo.time_factor, fps=demo.fps))
+    babble_dir = os.path.join(out_dir, "babble")
+    if os.path.isdir(babble_dir) and os.listdir(babble_dir):
+        raise InputError(f"{babble_dir!r} holds an earlier run's babbling: give demo --rig a new --out folder (or remove it)")
     t0 = time.perf_counter()
     config = pipeline.default_config(seed=demo.seed, progress=demo.progress, fit_steps=demo.fit_steps)
     os.makedirs(out_dir, exist_ok=True)
@@ -115,7 +118,6 @@ def run(out_dir: str, demo: RigDemo | None = None) -> dict:
         rig_args = ["--device", r.device, "--calibration", r.calibration_path, "--camera", r.url, "--marker-samples", samples_file]
         _say(f"babbling on the rig at {demo.time_factor:g}x (up to {demo.trials} trials)", demo.progress)
         t = time.perf_counter()
-        babble_dir = os.path.join(out_dir, "babble")
         _cli(["babble", *rig_args, "--path", os.path.join(out_dir, "mentor_path.npy"), "--out", babble_dir, "--trials", str(demo.trials),
               "--seed", str(demo.seed), "--inverse-steps", str(demo.inverse_steps), "--quiet",
               *(demo.babble_options or settle_options(demo.time_factor))], "babbling on the rig")
