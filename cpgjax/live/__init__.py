@@ -1,4 +1,4 @@
-"""Babbling on a real puppet (seed Section III, Table I): real servos, a real camera.
+"""Babbling and imitation on a real puppet (seed Section III): real servos, a real camera.
 
 ``camera``: the camera source (a device index, a stream URL or a video file) read on
 its own thread, the palm marker detected in every frame; ``settle``: when the
@@ -9,4 +9,10 @@ time) pair and what a resume reads back; ``trail``: Table I's step
 (``babbling.propose`` / ``babbling.judge``) on one live trail, and the trail a log
 replays to; ``preview``: the camera's frames with the trail drawn; ``run``: the
 babbling and the reprojection on the rig, with every stop; ``cli``: ``cpgjax babble``.
+
+Imitation on a real puppet: ``imitate``: ``cpgjax imitate --inverse DIR`` (the CPG from a
+babbling folder's inverse model); ``recording``: the camera's frames and the stream's ticks while
+the CPG plays, resampled onto the puppet's time; ``imitator``: that loop against the mentor's
+(report.json, fig8.png, imitator.mp4); ``stream_record``: ``cpgjax stream --record``; ``demo``
+and ``demo_cli``: ``cpgjax demo --rig``, the whole path on the rig.
 """
