@@ -9,11 +9,19 @@ the band's inner and outer half-widths.
 Widths adapt to the shape: the *reach* along a normal is how far one can go
 before another part of the cycle is nearer than the start point
 (min_j |d_ij|^2 / (2 n_i . d_ij), d_ij = c_j - c_i over n_i . d_ij > 0): it
-is the curvature radius on convex bends and the half-gap across a notch. A
+is the curvature radius on convex bends and the half-gap across a notch.
+Pairs joined by an arc whose tangent turns less than SHALLOW are left out: the
+ringing of a truncated series next to a corner makes shallow wiggles whose
+curvature radius would otherwise thin the band to a sliver (2-D only: in
+N-D it widened the tube at a tight bend of the Drums, which the fit then cut). On a smooth bend
+the reach then comes from points SHALLOW of turning away, the curvature radius
+averaged over that arc rather than its minimum: alpha keeps the margins inside
+the bend wherever the radius varies by less than 1 / alpha over it. A
 half-width is a fraction ``alpha < 1/2`` of the reach, capped at ``band``,
 then smoothed by a min-filter followed by a box filter of the same window
 (never larger than the unsmoothed value). So margins never cross each other
-or the cycle, also in the heart's notch.
+or the cycle, also in the heart's notch (past a shallow wiggle they may fold
+by its few samples: the targets there differ by less than SHALLOW).
 
 For D > 2 the tables' widths are those of the worst normal direction (what
 the report calls the band); training also uses the reach along each normal
@@ -78,14 +86,42 @@ def signed_area(c) -> float:
     return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
 
 
-def reach(c: np.ndarray, dirs: np.ndarray) -> np.ndarray:
-    """Distance along unit directions dirs [M, D] from c [M, D] to the medial axis."""
+# Radians: a wiggle whose tangent turns less than this does not bound the reach (see shallow_pairs). A
+# truncated series overshoots a jump by 9 % (Gibbs), so the tangent of one truncated at a corner that turns by
+# up to pi wiggles by at most 2 x 0.09 x pi ~ 0.56 on either side of it.
+SHALLOW = 0.56
+
+
+def shallow_pairs(t: np.ndarray, theta: float = SHALLOW) -> np.ndarray:
+    """[M, M] True where c_j is reached from c_i along an arc whose tangent never turns more than theta from t_i.
+
+    Such a pair bounds the reach only through a shallow wiggle: the ringing a
+    truncated Fourier series leaves next to a corner (Gibbs), or a small bump.
+    Offsetting the band past the wiggle's curvature radius folds it there, but
+    the fold is harmless: the tube coordinates it confuses differ by less than
+    theta in direction and by the wiggle's few samples in phase, so the two
+    targets there nearly agree. Pairs are judged along the shorter arc in
+    phase: a contact (another part of the loop) always turns by more."""
+    m = len(t)
+    ang = np.arccos(np.clip(t @ t.T, -1.0, 1.0))
+    off = (np.arange(m)[:, None] + np.arange(m)[None]) % m  # off[i, o] = i + o
+    fwd = np.maximum.accumulate(np.take_along_axis(ang, off, 1), axis=1)  # max turning over i .. i + o
+    bwd = np.maximum.accumulate(np.take_along_axis(ang, (np.arange(m)[:, None] - np.arange(m)[None]) % m, 1), axis=1)
+    o = (np.arange(m)[None] - np.arange(m)[:, None]) % m  # o[i, j] = j - i
+    turn = np.where(o <= m // 2, np.take_along_axis(fwd, o, 1), np.take_along_axis(bwd, (m - o) % m, 1))
+    return turn < theta
+
+
+def reach(c: np.ndarray, dirs: np.ndarray, t: np.ndarray | None = None) -> np.ndarray:
+    """Distance along unit directions dirs [M, D] from c [M, D] to the medial axis (shallow wiggles of tangents t ignored)."""
     d = c[None, :, :] - c[:, None, :]  # d[i, j] = c_j - c_i
     proj = np.einsum("ijd,id->ij", d, dirs)
     dd = np.sum(d * d, -1)
     with np.errstate(divide="ignore", invalid="ignore"):
         r = np.where(proj > 1e-12, dd / (2.0 * proj), np.inf)
     np.fill_diagonal(r, np.inf)
+    if t is not None:
+        r[shallow_pairs(t)] = np.inf
     return r.min(1)
 
 
@@ -176,7 +212,7 @@ def build(coef_norm: np.ndarray, *, n: int = 512, band: float = 0.12, alpha: flo
         if signed_area(c) < 0:  # clockwise: the right-hand normal points inward
             frame = -frame
         n_out = frame[:, :, 0]
-        r_out, r_in = reach(c, n_out), reach(c, -n_out)
+        r_out, r_in = reach(c, n_out, t), reach(c, -n_out, t)
     else:
         r_out = r_in = tube_reach(c, t)
     cap = band * size

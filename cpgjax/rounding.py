@@ -35,7 +35,7 @@ import numpy as np
 from cpgjax import cycle as cyc
 from cpgjax import proximity
 
-RADIUS = 0.005  # strokes closer than 2 x this fraction of the size are spread to it
+RADIUS = 0.01  # strokes closer than 2 x this fraction of the size are spread to it (the fit's default round_radius)
 _N = 2048  # phase samples the rounding works on
 _ITERS = 4  # spreading passes (each re-measures the strokes' gaps)
 _MIN_HARMONICS = 24  # a rounded turn is sharper than a smooth loop: refits keep at least this many harmonics

@@ -2,6 +2,9 @@
 
 The pins (tests/data/fit_pinned.npz, .json) were made with the fit as of commit bf37bd2, before
 cpgjax/fit.py became the package cpgjax/fit/; a refactor of the fit must leave them unchanged.
+Regenerated on purpose when the band's reach stopped counting shallow wiggles and the strokes
+that double back were spread to 2 % (2026-12-18): the same three paths, figures moved by < 0.2 %
+of the size.
 The cycle is stored too (the ellipse demo's extraction, shapes.make_demo("ellipse", loops=4,
 noise=0.005, seed=3) at 100 Hz), so the pins follow the fit alone, not the demo extraction.
 

@@ -115,3 +115,47 @@ def test_directional_reach_matches_brute_force_and_bounds_the_tube(shape):
     nearest = np.argmin(np.sum((x[:, None] - b.c[None]) ** 2, -1), 1)
     sep = np.abs(nearest - i)
     assert np.mean(np.minimum(sep, 512 - sep) <= 2) > 0.99
+
+
+def _rippled_circle(a=0.004, k=36, n=512):
+    ph = 2 * np.pi * np.arange(n) / n
+    r = 1.0 + a * np.cos(k * ph)
+    dr = -a * k * np.sin(k * ph)
+    c = np.stack([r * np.cos(ph), r * np.sin(ph)], 1)
+    dc = np.stack([dr * np.cos(ph) - r * np.sin(ph), dr * np.sin(ph) + r * np.cos(ph)], 1)
+    return c, dc / np.linalg.norm(dc, axis=1, keepdims=True)
+
+
+def test_a_shallow_ripple_does_not_bound_the_reach():
+    # A 0.4 % ripple at 36 cycles per loop (the ringing a truncated series leaves next to a corner): its
+    # tangent swings by +-0.14 rad, well under SHALLOW, but its own curvature radius is 0.2 of the circle's.
+    c, t = _rippled_circle()
+    n_out = np.stack([t[:, 1], -t[:, 0]], 1)
+    n_out *= np.sign(np.sum(n_out * c, 1))[:, None]
+    plain, judged = margins.reach(c, n_out), margins.reach(c, n_out, t)
+    assert plain.min() < 0.3  # the ripple alone would narrow the band outside to a quarter of the radius
+    assert np.all(judged > 10.0)  # outside a convex loop: nothing but the wiggle was there
+    # Inside, the wiggles would cut the reach to 0.16 of the radius; judged, it stays above 0.6 (the tilted
+    # normals of the ripple miss the centre, and meet the medial axis of the rippled loop sooner).
+    assert margins.reach(c, -n_out).min() < 0.2 and margins.reach(c, -n_out, t).min() > 0.55
+
+
+def test_a_sharp_turn_and_a_contact_still_bound_the_reach():
+    # A turn sharper than SHALLOW keeps its small reach: the superellipse's corners (turning pi/2 each). The
+    # neighbours within SHALLOW of turning are left out there too, so the reach is the curvature radius averaged
+    # over that arc (20 % above its minimum here), well under the 1 / alpha = 2.2x that would fold the margins...
+    coef = _coef("superellipse", 40)
+    ph = 2 * np.pi * np.arange(512) / 512
+    c, dc = cyc.evaluate(coef, ph), cyc.evaluate(coef, ph, 1)
+    t = dc / np.linalg.norm(dc, axis=1, keepdims=True)
+    n_in = -np.stack([t[:, 1], -t[:, 0]], 1) * np.sign(margins.signed_area(c))
+    corner = np.argmin(margins.reach(c, n_in))
+    assert margins.reach(c, n_in, t)[corner] < 1.5 * margins.reach(c, n_in)[corner]
+    # ... and so does the other side of a narrow waist (a contact across the loop, never a wiggle).
+    coef = _coef("waist")
+    c, dc = cyc.evaluate(coef, ph), cyc.evaluate(coef, ph, 1)
+    t = dc / np.linalg.norm(dc, axis=1, keepdims=True)
+    n_in = -np.stack([t[:, 1], -t[:, 0]], 1) * np.sign(margins.signed_area(c))
+    size = np.linalg.norm(c.max(0) - c.min(0))
+    assert margins.reach(c, n_in, t).min() == pytest.approx(margins.reach(c, n_in).min(), rel=0.1)
+    assert margins.reach(c, n_in, t).min() < 0.6 * 0.06 * size  # the neck's half-gap (lobes 6 % apart)

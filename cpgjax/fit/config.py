@@ -3,6 +3,8 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+from cpgjax.rounding import RADIUS
+
 
 class FitConfig(NamedTuple):
     base: str = "hopf"  # base oscillator spec (built-in name, module or .py file)
@@ -13,7 +15,7 @@ class FitConfig(NamedTuple):
     tau: float = 0.04  # offset decay time constant, fraction of the period
     band: float = 0.12  # largest margin half-width, fraction of the cycle size
     alpha: float = 0.45  # largest margin half-width, fraction of the local reach
-    round_radius: float = 0.005  # strokes that double back closer than 2 x this (fraction of the size) are spread to it; 0: off
+    round_radius: float = RADIUS  # strokes that double back closer than 2 x this (fraction of the size) are spread to it; 0: off
     turn_floor: float = 0.002  # smallest margin half-width at a sharp turn (fraction of the size); 0: such a turn is refused
     rho_base: float = 0.3  # base margins at (1 -/+ rho_base) x the base cycle
     outside: float = 2.5  # training zone beyond the margins, in half-widths
