@@ -73,11 +73,12 @@ def test_displaced_starts_sit_on_the_normals():
 @pytest.mark.slow
 def test_closed_loop_refinement_recovers_displaced_starts():
     """Drums3 (6-D) with the tube as narrow in every normal direction as in its worst one
-    (aniso=False): the open-loop fit leaves displaced starts escaping; refinement brings all back."""
+    (aniso=False), with no retry (a retry comes first by default): the open-loop fit leaves
+    displaced starts escaping; refinement brings all back."""
     from tests.conftest import iflow_demo
 
     demo = iflow_demo("Drums", 3)
-    res = fit.fit(demo, 100.0, name="Drums3", config=fit.default_config(aniso=False))
+    res = fit.fit(demo, 100.0, name="Drums3", config=fit.default_config(aniso=False, retries=0))
     import threading
 
     # The compile-ahead thread is done when fit returns: a process exiting under it would abort.
@@ -105,8 +106,8 @@ def test_closed_loop_refinement_recovers_displaced_starts():
 @pytest.mark.slow
 def test_a_fit_that_cuts_a_tight_bend_is_mended():
     """Drums4 at seed 3: the open-loop fit cuts the demo's tightest bend (Hausdorff ~5-8 % of the
-    size, 98.5 % of displaced starts recovering). The fit's check sees it, refines towards the demo
-    cycle and, where that is not enough, trains again; what it keeps passes the full report."""
+    size, 98.5 % of displaced starts recovering). The fit's check sees it and trains again and,
+    where that is not enough, refines towards the demo cycle; what it keeps passes the full report."""
     from tests.conftest import iflow_demo
 
     res = fit.fit(iflow_demo("Drums", 4), 100.0, name="Drums4", seed=3)

@@ -9,10 +9,14 @@ The cycle is stored too (the ellipse demo's extraction, shapes.make_demo("ellips
 noise=0.005, seed=3) at 100 Hz), so the pins follow the fit alone, not the demo extraction.
 
 - "open": width 16, 300 steps, no refinement (training and time scaling only);
-- "refined": the same with refinement on: the open-loop cycle is 10 % of the size off the demo's,
-  so the check fails and a refinement that mends the shape is kept;
-- "retried": a short training whose 10-step refinement leaves starts behind, so the maps are
-  trained again from other weights and the retry is kept.
+- "refined": the same with refinement on and no retry: the open-loop cycle is 10 % of the size off
+  the demo's, so the check fails and a refinement that mends the shape is kept;
+- "retried": a short training that misses its check, so the maps are trained again from other
+  weights; the retry does better but still misses, so it is refined, and kept.
+
+The retry came after the refinement until 2026-12-18 (session 16); the order changed, and the
+kept weights and rollouts of all three stayed bit for bit the same (only the records changed: the
+refined case's config says retries 0, and the retried case's first training has no refinement).
 
 Regenerate (only where a change of the fit's results is intended): python -m tests.test_fit_pinned --write
 """
@@ -32,7 +36,7 @@ from cpgjax import demonstration, fit
 DATA = os.path.join(os.path.dirname(__file__), "data", "fit_pinned")
 CASES = {
     "open": (dict(width=16, steps=300, refine_steps=0), 0),
-    "refined": (dict(width=16, steps=300), 0),
+    "refined": (dict(width=16, steps=300, retries=0), 0),
     "retried": (dict(width=16, steps=150, batch=256, refine_steps=10, refine_short=5, refine_check=50,
                      refine_batch=16), 1),
 }

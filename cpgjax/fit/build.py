@@ -52,3 +52,4 @@ class Fitted(NamedTuple):
     period_before_scaling: float  # the learned period (s) before the time scaling
     check: Any = None  # acceptance.CheckRecord; None where no check ran (refinement off)
     refine: Any = None  # refinement.RefineRecord; None where no refinement ran
+    learned: Any = None  # the learned cycle [512, D] in normalised units, as the check found it

@@ -38,7 +38,7 @@ class FitConfig(NamedTuple):
     refine_lr: float = 1e-3  # peak learning rate of the refinement
     refine_anchor: float = 0.3  # weight of on-cycle rollouts tracking the cycle in phase (keeps shape and speed)
     refine_weight: float = 10.0  # weight of the open-loop tube-flow loss (keeps the cycle and period)
-    retries: int = 1  # full re-trainings (other initial maps) where the check still misses a target after refining
+    retries: int = 1  # full re-trainings (other initial maps) where the first training misses its check, before refining
 
 
 def default_config(**overrides) -> FitConfig:

@@ -1,4 +1,4 @@
-"""The fit as a sequence of stages: prepare the tube, train, check and refine, retry, record."""
+"""The fit as a sequence of stages: prepare the tube, train, check, retry, refine, record."""
 from __future__ import annotations
 
 import time
@@ -14,7 +14,7 @@ from cpgjax.fit.acceptance import CheckRecord
 from cpgjax.fit.ahead import CompileAhead
 from cpgjax.fit.build import Fitted, model_builder, rescaled
 from cpgjax.fit.config import FitConfig, default_config
-from cpgjax.fit.refinement import LazyProgram, RefineRecord, refined
+from cpgjax.fit.refinement import RefineRecord, checked, refined
 from cpgjax.fit.training import train, train_program
 from cpgjax.fit.tube import Problem, build_problem, normalisation
 from cpgjax.model import Model
@@ -119,12 +119,12 @@ def trained(key, setup: Setup, cfg: FitConfig, program, name: str, ahead: Compil
     return Fitted(model, maps, loss, t_learned)
 
 
-def retried(first: Fitted, key, setup: Setup, cfg: FitConfig, program, programs: LazyProgram,
-            name: str) -> tuple[Fitted, Retries | None]:
-    """Rarely the open-loop fit settles on a cycle that cuts a tight bend and the refinement does
-    not mend it: train again from other initial maps (cfg.retries times at most, while the check
-    still fails) and keep the better fit by the check."""
-    best, kept, fits = first, 0, [(0, first)]
+def retried(first: Fitted, key, setup: Setup, cfg: FitConfig, program, name: str) -> tuple[Fitted, int, list]:
+    """Where the first training misses its check, train again from other initial maps (cfg.retries
+    times at most, while the check still fails) and keep the better fit by the check. A retry
+    (one training, no compilation) costs less than a closed-loop refinement and passes about as
+    often, so it comes first. Returns (the kept fit, its retry number, [(retry number, key, Fitted)])."""
+    best, kept, fits = first, 0, [(0, key, first)]
     for r in range(cfg.retries):
         if best.check.passes():
             break
@@ -133,11 +133,24 @@ def retried(first: Fitted, key, setup: Setup, cfg: FitConfig, program, programs:
             cand = trained(k, setup, cfg, program, name)
         except InputError:  # diverged, or no periodic orbit: no candidate from this retry
             continue
-        cand = refined(cand, setup.problem, cfg, jax.random.fold_in(k, 1), name, programs)
-        fits.append((r + 1, cand))
+        cand = checked(cand, setup.problem, cfg, jax.random.fold_in(k, 1))
+        fits.append((r + 1, k, cand))
         if cand.check.score() > best.check.score():
             best, kept = cand, r + 1
-    return best, Retries(tuple(fits), kept) if len(fits) > 1 else None
+    return best, kept, fits
+
+
+def accepted(first: Fitted, key, setup: Setup, cfg: FitConfig, program, name: str,
+             ahead: CompileAhead | None = None) -> tuple[Fitted, Retries | None]:
+    """The first training checked; where it misses the check, retried, and where the best training
+    still misses, refined on the closed loop (``refinement.refined``, compiled only then)."""
+    first = checked(first, setup.problem, cfg, jax.random.fold_in(key, 1), ahead)
+    best, kept, fits = retried(first, key, setup, cfg, program, name)
+    if not best.check.passes():
+        k_kept = {r: k for r, k, _ in fits}[kept]
+        best = refined(best, setup.problem, cfg, jax.random.fold_in(k_kept, 1), name)
+    record = tuple((r, best if r == kept else f) for r, _, f in fits)
+    return best, Retries(record, kept) if len(fits) > 1 else None
 
 
 def fit_cycle(cycle_fit: demonstration.CycleFit, rate: float, *, config: FitConfig | None = None, seed: int = 0,
@@ -153,9 +166,7 @@ def fit_cycle(cycle_fit: demonstration.CycleFit, rate: float, *, config: FitConf
         program = train_program(setup.problem, cfg)
         best, retries = trained(key, setup, cfg, program, name, ahead), None
         if cfg.refine_steps > 0:
-            programs = LazyProgram(setup.problem, cfg)  # the refinement, compiled once where first needed
-            best = refined(best, setup.problem, cfg, jax.random.fold_in(key, 1), name, programs, ahead)
-            best, retries = retried(best, key, setup, cfg, program, programs, name)
+            best, retries = accepted(best, key, setup, cfg, program, name, ahead)
     r = setup.rounding
     info = FitInfo(cfg._asdict(), int(seed), best.loss, cycle_fit.loops, cycle_fit.transient_s, cycle_fit.noise,
                    cycle_fit.harmonics, None if r is None else r._asdict(), best.period_before_scaling, best.refine,

@@ -127,18 +127,6 @@ def refine_program(pr: Problem, cfg: FitConfig, maps):
                               scalar, scalar, scalar, scalar).compile()
 
 
-class LazyProgram:
-    """``refine_program``, compiled where a fit's first refinement needs it, then reused (retries)."""
-
-    def __init__(self, pr: Problem, cfg: FitConfig):
-        self._pr, self._cfg, self._program = pr, cfg, None
-
-    def __call__(self, maps):
-        if self._program is None:
-            self._program = refine_program(self._pr, self._cfg, maps)
-        return self._program
-
-
 def refine(key, pr: Problem, cfg: FitConfig, maps, learned: np.ndarray, program=None, lr_scale: float = 1.0,
            steps: int | None = None, anchor: float | None = None):
     """Closed-loop refinement of both maps: Adam on closed_loop_loss + refine_weight * tube_loss.
@@ -233,27 +221,34 @@ def _attempt(key, fitted: Fitted, pr: Problem, cfg: FitConfig, target, program, 
     return attempt, Fitted(model, new_maps, fitted.loss, t_learned, check)
 
 
-def refined(fitted: Fitted, pr: Problem, cfg: FitConfig, key, name: str, programs: LazyProgram,
-            ahead=None) -> Fitted:
-    """The fit checked (``check``), and refined on the closed loop only where it misses the check
-    (displaced starts left behind, or the learned cycle more than CHECK_GAP off the demo's);
-    refined maps are kept only if they do better by the same check (passing, then more starts
-    recovered, then faster) with the demo's shape kept. ``ahead``: the CompileAhead compiling the
-    check, if any."""
-    k_check, k_refine = jax.random.split(key)
+def checked(fitted: Fitted, pr: Problem, cfg: FitConfig, key, ahead=None) -> Fitted:
+    """The fit with its check (displaced starts recovering, the learned cycle's gap to the demo's)
+    and the learned cycle the check found. ``key``: the fit's check-and-refine key (``refined``
+    takes the same). ``ahead``: the CompileAhead compiling the check, if any."""
     if ahead is not None:
         ahead.wait("check")
-    check, learned = measure(fitted.model, pr, cfg, k_check)
+    check, learned = measure(fitted.model, pr, cfg, jax.random.split(key)[0])
+    return fitted._replace(check=check, learned=learned)
+
+
+def refined(fitted: Fitted, pr: Problem, cfg: FitConfig, key, name: str) -> Fitted:
+    """The ``checked`` fit refined on the closed loop where it misses its check (displaced starts
+    left behind, or the learned cycle more than CHECK_GAP off the demo's); refined maps are kept
+    only if they do better by the same check (passing, then more starts recovered, then faster)
+    with the demo's shape kept. ``key``: the one ``checked`` was given (its check's half measures
+    the candidates)."""
+    k_check, k_refine = jax.random.split(key)
+    check, learned = fitted.check, fitted.learned
     # Starts left behind: ask for attraction to the learned cycle. A learned cycle off the demo's
     # (a cut bend): pull rollouts to the demo cycle itself, with the phase anchor REFINE_GAP_ANCHOR.
     mend = check.gap > CHECK_GAP
     if check.recovered == 1.0 and not mend:
-        return fitted._replace(check=check)
+        return fitted
     nrmse = shape_error(fitted.model, learned)
     t0 = time.perf_counter()
     # Rollouts can buy attraction by bending the cycle: a candidate must keep the demo's shape.
     max_nrmse = max(REFINE_MAX_NRMSE, nrmse)
-    program = programs(fitted.maps)
+    program = refine_program(pr, cfg, fitted.maps)  # compiled here: most fits never refine
     target, anchor = (np.asarray(pr.tb.c), REFINE_GAP_ANCHOR) if mend else (learned, cfg.refine_anchor)
     omega = open_loop_omega(fitted.model, fitted.period_before_scaling)
     best, kept, attempts = check.refine_score(), None, []
@@ -267,7 +262,7 @@ def refined(fitted: Fitted, pr: Problem, cfg: FitConfig, key, name: str, program
             best, kept = cand.check.refine_score(), (i, cand)
         if best[0] and -best[2] <= REFINE_MEDIAN:
             break
-    kept_at, out = kept if kept is not None else (None, fitted._replace(check=check))
+    kept_at, out = kept if kept is not None else (None, fitted)
     record = RefineRecord(recovered_before=check.recovered, recovered_after=out.check.recovered if kept else None,
                           kept=kept is not None, attempts=tuple(attempts), nrmse_before=nrmse, gap_before=check.gap,
                           mend_shape=mend, kept_attempt=kept_at, seconds=time.perf_counter() - t0)
