@@ -39,7 +39,7 @@ RADIUS = 0.01  # strokes closer than 2 x this fraction of the size are spread to
 _N = 2048  # phase samples the rounding works on
 _ITERS = 4  # spreading passes (each re-measures the strokes' gaps)
 _MIN_HARMONICS = 24  # a rounded turn is sharper than a smooth loop: refits keep at least this many harmonics
-_GROW = 2  # ... and at most this many times the harmonics they had
+_GROW = 2  # ... and this many times the harmonics they had (2-D: more where a tip needs them)
 
 
 class Rounding(NamedTuple):
@@ -198,29 +198,41 @@ def _spread_points(pts: np.ndarray, radius: float, iters: int = _ITERS):
     return pts, float(moved.mean())
 
 
+def _refit(pts: np.ndarray, phase: np.ndarray, k: int, k_max: int, planar: bool) -> tuple[np.ndarray, int]:
+    """The series of ``pts`` [N, D] (even ``phase``) with ``k`` harmonics, a projection. In 2-D a series
+    too short for a rounded tip rings into a tiny loop there: the harmonics double (up to ``k_max``)
+    until the series has none. Returns (coef, the harmonics used)."""
+    while True:
+        basis = cyc.basis(phase, k)
+        out = (basis.T @ pts) / np.sum(basis * basis, 0)[:, None]  # even phases: orthogonal columns
+        if not planar or k >= k_max or _crossing(cyc.evaluate(out, phase)) is None:
+            return out, k
+        k = min(2 * k, k_max)
+
+
 def round_turns(coef: np.ndarray, radius: float = RADIUS, n: int = _N) -> tuple[np.ndarray, int, float]:
     """Cut a 2-D cycle's tiny loops at its sharp turns, then spread the strokes that double back
     (``radius``: the half-gap, a fraction of the size); refit the series, with at least
-    ``_MIN_HARMONICS`` harmonics and at most twice as many as it had (a corner rounded to a small
-    radius needs more). Returns (coef, loops cut, fraction of the phase spread)."""
+    ``_MIN_HARMONICS`` harmonics and twice as many as it had (a corner rounded to a small radius
+    needs more), and in 2-D as many more as the rounded tips need to stay free of tiny loops
+    (``_refit``). Returns (coef, loops cut, fraction of the phase spread)."""
     phase = 2 * np.pi * np.arange(n) / n
     pts = cyc.evaluate(coef, phase)
     r = radius * _size(pts)
+    planar = coef.shape[1] == 2
     k = min(max(_GROW * cyc.n_harmonics(coef), _MIN_HARMONICS), n // 8)
-    basis = cyc.basis(phase, k)
-    norms = np.sum(basis * basis, 0)  # even phases: the columns are orthogonal, a refit is a projection
     cut, frac, out = 0, 0.0, coef
-    for _ in range(3):  # a refit may ring a cut corner into a new tiny loop: undo and spread again
+    for _ in range(3):  # a refit may still move a cut corner into a new tiny loop: undo and spread again
         c = 0
-        if coef.shape[1] == 2:
+        if planar:
             pts, c = _cut_loops(pts, coef, phase)
         cut += c
         pts, f = _spread_points(pts, r)
         frac = max(frac, f)
         if not c and f == 0.0:
             break
-        out = (basis.T @ pts) / norms[:, None]
-        if coef.shape[1] != 2:
+        out, k = _refit(pts, phase, k, n // 8, planar)
+        if not planar:
             break
         pts = cyc.evaluate(out, phase)
     return out, cut, frac

@@ -87,6 +87,32 @@ def test_cusps_and_a_spike_fit_with_a_recorded_rounding():
     assert "rounded by up to" in r.describe()
 
 
+def test_a_rounded_cusp_is_refit_with_as_many_harmonics_as_it_needs():
+    # The peer suite's heart with cusps (seed 105, 2 % period jitter): its cycle has 4 harmonics, so the
+    # rounding's refit took 24, and at that length the series of the rounded bottom cusp rang into a
+    # tiny loop again after every pass; the fit refused it ("the fit's rounding could not undo it").
+    cf = dm.extract_cycle(shapes.make_demo("heart_cusps", loops=5, noise=0.005, seed=105), 100.0)
+    _, scale = normalisation(cf.cycle.coef)
+    coef = cf.cycle.coef.copy()
+    coef[0] = 0.0
+    coef = coef / scale
+    assert cyc.n_harmonics(coef) * rounding._GROW < rounding._MIN_HARMONICS  # the refit starts at the floor
+    out, cut, spread = rounding.round_turns(coef)
+    k = cyc.n_harmonics(out)
+    assert k > rounding._MIN_HARMONICS and spread > 0  # the harmonics grew
+    dm.check_planar_simple(cyc.Cycle(out, 1.0))  # no crossing left
+    # The same points refit at the floor's length still ring into a loop: the growth is what undid it.
+    phase = 2 * np.pi * np.arange(2048) / 2048
+    pts = cyc.evaluate(out, phase)
+    short = cyc.basis(phase, rounding._MIN_HARMONICS)
+    ringing = (short.T @ pts) / np.sum(short * short, 0)[:, None]
+    with pytest.raises(InputError, match="tiny loop at a sharp turn"):
+        dm.check_planar_simple(cyc.Cycle(ringing, 1.0))
+    size = cyc.size(cyc.Cycle(coef, 1.0))  # the change is the spread's (strokes 2 % apart), no more
+    assert cyc.hausdorff(cyc.evaluate(out, PH), cyc.evaluate(coef, PH)) < 1.5 * rounding.RADIUS * size
+    prepare(cf.cycle, default_config(), "heart_cusps")  # and the fit takes it
+
+
 def test_the_model_file_keeps_the_demo_loop_and_the_report_measures_against_it(tmp_path):
     m = testing.circle_model()
     demo = m.cycle.coef.copy()
