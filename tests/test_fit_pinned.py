@@ -12,11 +12,11 @@ noise=0.005, seed=3) at 100 Hz), so the pins follow the fit alone, not the demo 
 - "refined": the same with refinement on and no retry: the open-loop cycle is 10 % of the size off
   the demo's, so the check fails and a refinement that mends the shape is kept;
 - "retried": a short training that misses its check, so the maps are trained again from other
-  weights; the retry does better but still misses, so it is refined, and kept.
+  weights; the retry misses too, so both are refined (the better first), and the retry is kept.
 
-The retry came after the refinement until 2026-12-18 (session 16); the order changed, and the
-kept weights and rollouts of all three stayed bit for bit the same (only the records changed: the
-refined case's config says retries 0, and the retried case's first training has no refinement).
+Until 2026-12-18 (session 16) a fit refined before it trained again. Now it trains again first and
+refines only where every training misses; the pins stayed bit for bit the same, the record included
+(only the refined case now says retries 0, so that it refines without training again).
 
 Regenerate (only where a change of the fit's results is intended): python -m tests.test_fit_pinned --write
 """

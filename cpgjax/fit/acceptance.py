@@ -8,9 +8,11 @@ from __future__ import annotations
 
 from typing import Mapping, NamedTuple
 
+import jax
 import numpy as np
 
 from cpgjax import basin, orbit, report
+from cpgjax.fit.build import Fitted
 from cpgjax.fit.config import FitConfig
 from cpgjax.fit.tube import Problem
 from cpgjax.model import Model
@@ -64,6 +66,16 @@ def measure(model: Model, pr: Problem, cfg: FitConfig, key) -> tuple[CheckRecord
     """(the check, the learned cycle [512, D] in normalised units)."""
     recovered, median, learned = recovery_check(model, cfg, key)
     return CheckRecord(cfg.refine_check, recovered, median, cycle_gap(pr.tb.c, learned, pr.size)), learned
+
+
+def checked(fitted: Fitted, pr: Problem, cfg: FitConfig, key, ahead=None) -> Fitted:
+    """The fit with its check (displaced starts recovering, the learned cycle's gap to the demo's)
+    and the learned cycle the check found. ``key``: the fit's check-and-refine key (``refined``
+    takes the same). ``ahead``: the CompileAhead compiling the check, if any."""
+    if ahead is not None:
+        ahead.wait("check")
+    check, learned = measure(fitted.model, pr, cfg, jax.random.split(key)[0])
+    return fitted._replace(check=check, learned=learned)
 
 
 def shape_error(model: Model, learned: np.ndarray) -> float:

@@ -10,11 +10,11 @@ import numpy as np
 from cpgjax import cycle as cyc
 from cpgjax import demonstration, margins, oscillators, proximity, rounding
 from cpgjax.errors import InputError
-from cpgjax.fit.acceptance import CheckRecord
+from cpgjax.fit.acceptance import CheckRecord, checked
 from cpgjax.fit.ahead import CompileAhead
 from cpgjax.fit.build import Fitted, model_builder, rescaled
 from cpgjax.fit.config import FitConfig, default_config
-from cpgjax.fit.refinement import RefineRecord, checked, refined
+from cpgjax.fit.refinement import RefineRecord, refine_program, refined
 from cpgjax.fit.training import train, train_program
 from cpgjax.fit.tube import Problem, build_problem, normalisation
 from cpgjax.model import Model
@@ -142,14 +142,22 @@ def retried(first: Fitted, key, setup: Setup, cfg: FitConfig, program, name: str
 
 def accepted(first: Fitted, key, setup: Setup, cfg: FitConfig, program, name: str,
              ahead: CompileAhead | None = None) -> tuple[Fitted, Retries | None]:
-    """The first training checked; where it misses the check, retried, and where the best training
-    still misses, refined on the closed loop (``refinement.refined``, compiled only then)."""
+    """The first training checked; where it misses the check, retried; where every training still
+    misses, each refined on the closed loop (``refinement.refined``), the better by the check first,
+    until one passes. The refinement's program compiles only then, once."""
     first = checked(first, setup.problem, cfg, jax.random.fold_in(key, 1), ahead)
     best, kept, fits = retried(first, key, setup, cfg, program, name)
+    done = {}
     if not best.check.passes():
-        k_kept = {r: k for r, k, _ in fits}[kept]
-        best = refined(best, setup.problem, cfg, jax.random.fold_in(k_kept, 1), name)
-    record = tuple((r, best if r == kept else f) for r, _, f in fits)
+        order = sorted(fits, key=lambda rkf: rkf[2].check.score(), reverse=True)
+        refine_with = refine_program(setup.problem, cfg, best.maps)
+        for r, k, f in order:
+            done[r] = refined(f, setup.problem, cfg, jax.random.fold_in(k, 1), name, refine_with)
+            if done[r].check.score() > best.check.score():
+                best, kept = done[r], r
+            if best.check.passes():
+                break
+    record = tuple((r, done.get(r, f)) for r, _, f in fits)
     return best, Retries(record, kept) if len(fits) > 1 else None
 
 

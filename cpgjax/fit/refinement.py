@@ -1,4 +1,4 @@
-"""Closed-loop refinement, where the open-loop fit misses its check.
+"""Closed-loop refinement, where the fit's best training misses its check.
 
 Where the open-loop fit leaves some starts displaced 2-5 % of the size behind (the field
 beyond the training zone can point outward), Adam runs on both maps through RK4 rollouts from
@@ -221,22 +221,13 @@ def _attempt(key, fitted: Fitted, pr: Problem, cfg: FitConfig, target, program, 
     return attempt, Fitted(model, new_maps, fitted.loss, t_learned, check)
 
 
-def checked(fitted: Fitted, pr: Problem, cfg: FitConfig, key, ahead=None) -> Fitted:
-    """The fit with its check (displaced starts recovering, the learned cycle's gap to the demo's)
-    and the learned cycle the check found. ``key``: the fit's check-and-refine key (``refined``
-    takes the same). ``ahead``: the CompileAhead compiling the check, if any."""
-    if ahead is not None:
-        ahead.wait("check")
-    check, learned = measure(fitted.model, pr, cfg, jax.random.split(key)[0])
-    return fitted._replace(check=check, learned=learned)
-
-
-def refined(fitted: Fitted, pr: Problem, cfg: FitConfig, key, name: str) -> Fitted:
+def refined(fitted: Fitted, pr: Problem, cfg: FitConfig, key, name: str, program=None) -> Fitted:
     """The ``checked`` fit refined on the closed loop where it misses its check (displaced starts
     left behind, or the learned cycle more than CHECK_GAP off the demo's); refined maps are kept
     only if they do better by the same check (passing, then more starts recovered, then faster)
     with the demo's shape kept. ``key``: the one ``checked`` was given (its check's half measures
-    the candidates)."""
+    the candidates). ``program``: ``refine_program``'s result for these maps' shapes, if compiled
+    already (else compiled here)."""
     k_check, k_refine = jax.random.split(key)
     check, learned = fitted.check, fitted.learned
     # Starts left behind: ask for attraction to the learned cycle. A learned cycle off the demo's
@@ -248,7 +239,7 @@ def refined(fitted: Fitted, pr: Problem, cfg: FitConfig, key, name: str) -> Fitt
     t0 = time.perf_counter()
     # Rollouts can buy attraction by bending the cycle: a candidate must keep the demo's shape.
     max_nrmse = max(REFINE_MAX_NRMSE, nrmse)
-    program = refine_program(pr, cfg, fitted.maps)  # compiled here: most fits never refine
+    program = refine_program(pr, cfg, fitted.maps) if program is None else program
     target, anchor = (np.asarray(pr.tb.c), REFINE_GAP_ANCHOR) if mend else (learned, cfg.refine_anchor)
     omega = open_loop_omega(fitted.model, fitted.period_before_scaling)
     best, kept, attempts = check.refine_score(), None, []
