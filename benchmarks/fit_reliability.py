@@ -1,8 +1,8 @@
 """How often the open-loop fit passes its own check on the first training, over seeds.
 
 A fit whose first training misses the check (one displaced start of 200 left behind, or the
-learned cycle off the demo's by more than 2 % of the size) goes through closed-loop refinement
-and a retry: 25-60 s instead of 8-15 s. ``fit_quality.py`` measures seed 0 only; this shows
+learned cycle off the demo's by more than 2 % of the size) trains again, and where the retry misses
+too, refines on the closed loop (15-45 s instead of 9-15 s). ``fit_quality.py`` measures seed 0 only; this shows
 how much of a case's fit time is luck. Each case trains ``--seeds`` times in one process (one
 compilation), with the same keys and the same check as ``cpgjax fit --seed S``.
 
