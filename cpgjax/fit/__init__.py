@@ -16,8 +16,8 @@ The stages, one module each (``pipeline.fit_cycle`` calls them in this order):
 - ``refinement``: closed-loop refinement where the check fails (Adam through RK4 rollouts from
   displaced starts), kept only where it does better by the check;
 - ``pipeline``: prepare, train, check, train again from other initial maps where the check fails
-  (``retries``), refine the better fit where it still fails, and the fit's record (FitInfo, the
-  model file's meta["info"]);
+  (``retries``), refine the trainings (the better first) where every one still fails, and the
+  fit's record (FitInfo, the model file's meta["info"]);
 - ``ahead``: the background thread compiling the period's rollout and the check's sweep while
   the maps train.
 """
