@@ -37,9 +37,10 @@ from cpgjax import proximity
 
 RADIUS = 0.01  # strokes closer than 2 x this fraction of the size are spread to it (the fit's default round_radius)
 _N = 2048  # phase samples the rounding works on
+_CHECK_N = 512  # samples of the fit's planar check (demonstration.check_planar_simple's default n)
 _ITERS = 4  # spreading passes (each re-measures the strokes' gaps)
 _MIN_HARMONICS = 24  # a rounded turn is sharper than a smooth loop: refits keep at least this many harmonics
-_GROW = 2  # ... and this many times the harmonics they had (2-D: more where a tip needs them)
+_GROW = 2  # ... and this many times the harmonics they had (2-D: more where a rounded tip rings without them)
 
 
 class Rounding(NamedTuple):
@@ -198,31 +199,27 @@ def _spread_points(pts: np.ndarray, radius: float, iters: int = _ITERS):
     return pts, float(moved.mean())
 
 
-def _refit(pts: np.ndarray, phase: np.ndarray, k: int, k_max: int, planar: bool) -> tuple[np.ndarray, int]:
-    """The series of ``pts`` [N, D] (even ``phase``) with ``k`` harmonics, a projection. In 2-D a series
-    too short for a rounded tip rings into a tiny loop there: the harmonics double (up to ``k_max``)
-    until the series has none. Returns (coef, the harmonics used)."""
-    while True:
-        basis = cyc.basis(phase, k)
-        out = (basis.T @ pts) / np.sum(basis * basis, 0)[:, None]  # even phases: orthogonal columns
-        if not planar or k >= k_max or _crossing(cyc.evaluate(out, phase)) is None:
-            return out, k
-        k = min(2 * k, k_max)
+def _refit(pts: np.ndarray, phase: np.ndarray, k: int) -> np.ndarray:
+    """The series of ``pts`` [N, D] (even ``phase``) with ``k`` harmonics: a projection (orthogonal columns)."""
+    basis = cyc.basis(phase, k)
+    return (basis.T @ pts) / np.sum(basis * basis, 0)[:, None]
 
 
 def round_turns(coef: np.ndarray, radius: float = RADIUS, n: int = _N) -> tuple[np.ndarray, int, float]:
     """Cut a 2-D cycle's tiny loops at its sharp turns, then spread the strokes that double back
     (``radius``: the half-gap, a fraction of the size); refit the series, with at least
     ``_MIN_HARMONICS`` harmonics and twice as many as it had (a corner rounded to a small radius
-    needs more), and in 2-D as many more as the rounded tips need to stay free of tiny loops
-    (``_refit``). Returns (coef, loops cut, fraction of the phase spread)."""
+    needs more). In 2-D a series too short for a rounded tip rings into a tiny loop there: where the
+    last pass's still has one that the fit's planar check would refuse, its harmonics double (up to
+    n / 8) until it has none. Returns (coef, loops
+    cut, fraction of the phase spread)."""
     phase = 2 * np.pi * np.arange(n) / n
     pts = cyc.evaluate(coef, phase)
     r = radius * _size(pts)
     planar = coef.shape[1] == 2
     k = min(max(_GROW * cyc.n_harmonics(coef), _MIN_HARMONICS), n // 8)
     cut, frac, out = 0, 0.0, coef
-    for _ in range(3):  # a refit may still move a cut corner into a new tiny loop: undo and spread again
+    for _ in range(3):  # a refit may ring a cut corner into a new tiny loop: undo and spread again
         c = 0
         if planar:
             pts, c = _cut_loops(pts, coef, phase)
@@ -231,10 +228,16 @@ def round_turns(coef: np.ndarray, radius: float = RADIUS, n: int = _N) -> tuple[
         frac = max(frac, f)
         if not c and f == 0.0:
             break
-        out, k = _refit(pts, phase, k, n // 8, planar)
+        out = _refit(pts, phase, k)
         if not planar:
             break
-        pts = cyc.evaluate(out, phase)
+        rounded, pts = pts, cyc.evaluate(out, phase)
+    else:  # three passes and the refit may still ring: more harmonics for the last pass's points, where
+        # the fit's planar check (demonstration.check_planar_simple, _CHECK_N samples) would see a loop
+        seen = 2 * np.pi * np.arange(_CHECK_N) / _CHECK_N
+        while k < n // 8 and _crossing(cyc.evaluate(out, seen)) is not None:
+            k = min(2 * k, n // 8)
+            out = _refit(rounded, phase, k)
     return out, cut, frac
 
 
