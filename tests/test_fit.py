@@ -205,6 +205,34 @@ def test_refinement_schedule_is_optax_warmup_cosine():
     assert fit.refine_lengths(fit.default_config(refine_short=0)) == (0, 450)
 
 
+def test_a_fit_off_the_demo_by_more_than_the_target_trains_on():
+    """A fit that passes its check with its cycle over polish_above (0.5 %) off the demo's trains on
+    (cpgjax.fit.polish), and keeps the result only where it passes again and comes closer; under
+    the threshold it does not train on. A short training (600 steps, 16 units) ends 0.53 % off on
+    this ellipse; 300 more steps bring it to 0.20 %, so the margin to either side is wide."""
+    from cpgjax import demonstration
+
+    x = demonstration.validate(shapes.make_demo("ellipse", loops=4, noise=0.005, seed=3))
+    cf = demonstration.extract_cycle(x, 100.0, "ellipse")
+    small = dict(width=16, steps=600, polish_steps=300)
+    plain = fit.fit_cycle(cf, 100.0, config=fit.default_config(**small, polish_above=0.0), seed=0).model
+    assert plain.meta["info"]["polish"] is None
+    before = report.check(plain, grid=8, n_tube=64, n_recovery=20)["orbital_nrmse"]
+    assert before > 0.005
+    res = fit.fit_cycle(cf, 100.0, config=fit.default_config(**small), seed=0).model
+    rec = res.meta["info"]["polish"]
+    assert rec["steps"] == 300 and rec["kept"], rec
+    assert abs(rec["nrmse_before"] - before) < 1e-3 * before
+    assert rec["nrmse_after"] < 0.5 * rec["nrmse_before"]
+    assert fit.CheckRecord(**rec["check"]).passes() and res.meta["info"]["check"] == rec["check"]
+    after = report.check(res, grid=8, n_tube=64, n_recovery=20)["orbital_nrmse"]
+    assert abs(after - rec["nrmse_after"]) < 1e-3 * after
+    assert not np.array_equal(np.asarray(res.params.backward["Dense_0"]["kernel"]),
+                              np.asarray(plain.params.backward["Dense_0"]["kernel"]))
+    high = fit.fit_cycle(cf, 100.0, config=fit.default_config(**small, polish_above=0.01), seed=0).model
+    assert high.meta["info"]["polish"] is None
+
+
 def test_cycle_gap_and_the_fit_warning():
     """The fit's shape gap is the Hausdorff distance of the two sampled cycles; the CLI's warning
     line appears exactly where the fit's own check misses a target."""

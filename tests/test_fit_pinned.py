@@ -17,6 +17,8 @@ noise=0.005, seed=3) at 100 Hz), so the pins follow the fit alone, not the demo 
 Until 2026-12-18 (session 16) a fit refined before it trained again. Now it trains again first and
 refines only where every training misses; the pins stayed bit for bit the same, the record included
 (only the refined case now says retries 0, so that it refines without training again).
+Session 17 added polish (cpgjax.fit.polish) to the record: three config keys and "polish": null
+(none of the three trains on: two are refined, one has no check); the maps stayed bit for bit.
 
 Regenerate (only where a change of the fit's results is intended): python -m tests.test_fit_pinned --write
 """

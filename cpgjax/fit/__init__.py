@@ -15,9 +15,11 @@ The stages, one module each (``pipeline.fit_cycle`` calls them in this order):
   between the learned cycle and the demo's (CHECK_GAP);
 - ``refinement``: closed-loop refinement where the check fails (Adam through RK4 rollouts from
   displaced starts), kept only where it does better by the check;
+- ``polish``: a fit that passes its check but whose cycle is over ``polish_above`` off the demo's
+  trains on, kept only where it still passes and comes closer;
 - ``pipeline``: prepare, train, check, train again from other initial maps where the check fails
-  (``retries``), refine the trainings (the better first) where every one still fails, and the
-  fit's record (FitInfo, the model file's meta["info"]);
+  (``retries``), refine the trainings (the better first) where every one still fails, polish, and
+  the fit's record (FitInfo, the model file's meta["info"]);
 - ``ahead``: the background thread compiling the period's rollout and the check's sweep while
   the maps train.
 """

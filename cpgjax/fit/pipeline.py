@@ -1,4 +1,4 @@
-"""The fit as a sequence of stages: prepare the tube, train, check, retry, refine, record."""
+"""The fit as a sequence of stages: prepare the tube, train, check, retry, refine, polish, record."""
 from __future__ import annotations
 
 import time
@@ -14,6 +14,7 @@ from cpgjax.fit.acceptance import CheckRecord, checked
 from cpgjax.fit.ahead import CompileAhead
 from cpgjax.fit.build import Fitted, model_builder, rescaled
 from cpgjax.fit.config import FitConfig, default_config
+from cpgjax.fit.polish import PolishRecord, needs_polish, polished
 from cpgjax.fit.refinement import RefineRecord, refine_program, refined
 from cpgjax.fit.training import train, train_program
 from cpgjax.fit.tube import Problem, build_problem, normalisation
@@ -63,12 +64,14 @@ class FitInfo(NamedTuple):
     refine: RefineRecord | None  # None where the check passed open-loop, or refinement is off
     check: CheckRecord | None  # None where refinement (and with it the check) is off
     retries: Retries | None
+    polish: PolishRecord | None = None  # None where the fit did not train on (cpgjax.fit.polish)
 
     def to_json(self) -> dict:
         d = self._asdict()
         d["refine"] = None if self.refine is None else self.refine.to_json()
         d["check"] = None if self.check is None else self.check._asdict()
         d["retries"] = None if self.retries is None else self.retries.to_json()
+        d["polish"] = None if self.polish is None else self.polish._asdict()
         return d
 
 
@@ -119,6 +122,11 @@ def trained(key, setup: Setup, cfg: FitConfig, program, name: str, ahead: Compil
     return Fitted(model, maps, loss, t_learned)
 
 
+def training_key(key, retry: int):
+    """The key a fit's training ``retry`` draws from (0: the first training, the fit's own key)."""
+    return key if retry == 0 else jax.random.fold_in(key, 1 + retry)
+
+
 def retried(first: Fitted, key, setup: Setup, cfg: FitConfig, program, name: str) -> tuple[Fitted, int, list]:
     """Where the first training misses its check, train again from other initial maps (cfg.retries
     times at most, while the check still fails) and keep the better fit by the check. A retry
@@ -128,7 +136,7 @@ def retried(first: Fitted, key, setup: Setup, cfg: FitConfig, program, name: str
     for r in range(cfg.retries):
         if best.check.passes():
             break
-        k = jax.random.fold_in(key, 2 + r)
+        k = training_key(key, r + 1)
         try:
             cand = trained(k, setup, cfg, program, name)
         except InputError:  # diverged, or no periodic orbit: no candidate from this retry
@@ -175,10 +183,13 @@ def fit_cycle(cycle_fit: demonstration.CycleFit, rate: float, *, config: FitConf
         best, retries = trained(key, setup, cfg, program, name, ahead), None
         if cfg.refine_steps > 0:
             best, retries = accepted(best, key, setup, cfg, program, name, ahead)
+    polish = None
+    if needs_polish(best, cfg):
+        best, polish = polished(best, training_key(key, retries.kept if retries else 0), setup, cfg, name)
     r = setup.rounding
     info = FitInfo(cfg._asdict(), int(seed), best.loss, cycle_fit.loops, cycle_fit.transient_s, cycle_fit.noise,
                    cycle_fit.harmonics, None if r is None else r._asdict(), best.period_before_scaling, best.refine,
-                   best.check, retries)
+                   best.check, retries, polish)
     meta = {"base": oscillators.describe(cfg.base), "rate": float(rate), "info": info.to_json()}
     model = best.model._replace(meta=meta, demo_coef=None if r is None else np.asarray(cycle_fit.cycle.coef, np.float64))
     return FitResult(model=model, cycle_fit=cycle_fit, loss=best.loss, seconds=time.perf_counter() - t0)
