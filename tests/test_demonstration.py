@@ -131,3 +131,43 @@ def test_a_quadruped_s_stride_is_its_whole_gait_cycle_not_half():
     x = np.tile(a, (5, 1))
     x = x + 0.005 * np.linalg.norm(a.max(0) - a.min(0)) * rng.standard_normal(x.shape)
     assert abs(dm.estimate_period(x) - len(a)) <= 1
+
+
+@pytest.mark.skipif(not os.path.exists(_LAIKAGO), reason="../shared/data/mocap/laikago_walk.npy absent")
+def test_the_quadruped_s_stride_is_whole_at_every_noise_draw_and_transient():
+    # The peer suite's laikago12d (bench.demos.mocap_demo: 0.5 % noise, a transient 30 % of the size off):
+    # 8 of its 10 noise draws returned within 1.5x the noise floor at half the stride, and the extractor
+    # took the half (0.652 s); only the noise explains the whole stride's distance, not the half's.
+    # The extracted period then is the clip's within half a sample (16 Hz), but at draw 9 (below).
+    from cpgjax.bench import demos
+
+    for seed in range(10):
+        d = demos.mocap_demo("laikago12d", _LAIKAGO, range(12), seed=200 + seed)
+        assert abs(dm.estimate_period(d.x) - 21) <= 1, seed
+        if seed != 9:
+            cf = dm.extract_cycle(d.x, d.rate)
+            assert abs(cf.cycle.period - 1.3125) < 0.5 / d.rate, (seed, cf.cycle.period)
+
+
+@pytest.mark.skipif(not os.path.exists(_LAIKAGO), reason="../shared/data/mocap/laikago_walk.npy absent")
+@pytest.mark.xfail(strict=True, reason="known: the loop cutting measures returns on unweighted standardised joints "
+                   "(estimate_period weights them by their signal share), so the noise-dominated abduction joints "
+                   "let a clipped end window take a half-stride look-alike as a return")
+def test_the_quadruped_s_loops_are_cut_whole_at_noise_draw_9():
+    from cpgjax.bench import demos
+
+    d = demos.mocap_demo("laikago12d", _LAIKAGO, range(12), seed=209)
+    cf = dm.extract_cycle(d.x, d.rate)  # 5 loops of 18.8 samples (1.174 s) instead of 4 of 21
+    assert abs(cf.cycle.period - 1.3125) < 0.5 / d.rate
+
+
+def test_a_loop_whose_halves_differ_by_the_noise_is_one_loop_not_two():
+    # Twice around a circle per period, the second time shifted by 0.06: the halves differ by a little more
+    # than 2 % noise puts between two samples, so half the period returns within 1.5x the whole one's
+    # distance plus 0.05 (the old rule took the half at 7 of these 8 draws) but not within the noise.
+    ph = 2 * np.pi * np.arange(1000) / 100.0
+    for seed in range(8):
+        rng = np.random.default_rng(seed)
+        x = np.stack([np.cos(2 * ph) + 0.03 * np.cos(ph), np.sin(2 * ph) + 0.03 * np.sin(ph)], 1)
+        x = x + 0.02 * rng.standard_normal(x.shape)
+        assert abs(dm.estimate_period(x) - 100) <= 1, seed
