@@ -37,7 +37,6 @@ _REC_STARTS = 5000  # start samples a spatial-return median is taken over (evenl
 _REC_SHIFTS = 320  # shifts per 0.85-1.15 lag window searched one by one (lags up to 1066); wider: a coarse grid, refined
 _MAX_PEAKS = 32  # autocorrelation peaks (shortest lags first) tried as the period
 _MAX_PERIOD_SAMPLES = 512  # decimate when a period has 2x this many samples or more, to 512-1023
-_RETURN_SLACK = 0.6  # a shorter peak is the period where its return exceeds the best's by at most this x the best (see estimate_period)
 _HEAD_ROWS = 50_000  # rows the transient is searched in (after decimation)
 _FIT_SAMPLES = 20_000  # samples the Fourier series is fitted to (a fixed random subset of longer demos)
 _PROGRESS_AFTER_S = 3.0  # a progress line on stderr once extraction has taken this long
@@ -134,12 +133,7 @@ def estimate_period(x: np.ndarray, name: str = "demo") -> float:
     best = min(rec)
     if not np.isfinite(best):
         raise InputError(f"{name}: fewer than 1.5 periods recorded; record at least 1.5 (better 4+) loops")
-    # The shortest peak that returns as well as the best one but for the noise: the noise adds to both
-    # distances in quadrature, so what a peak's distance has beyond it is sqrt(r^2 - best^2), and the
-    # medians' own spread lets a true multiple's exceed it by up to ~0.4 x best (202 demos, shapes and
-    # mocap at 0-10 % noise). A half stride's excess is ~1 x best (a trot: each diagonal pair half a
-    # stride from the other); the rule r <= 1.5 best + 0.05 allowed ~1.1 x best and took it at 0.5 % noise.
-    return float(next(L for L, r in zip(peaks, rec) if np.sqrt(max(r * r - best * best, 0.0)) <= _RETURN_SLACK * best + 0.05))
+    return float(next(L for L, r in zip(peaks, rec) if r <= 1.5 * best + 0.05))
 
 
 def _forward_mean(a, w):
