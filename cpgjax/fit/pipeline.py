@@ -14,7 +14,7 @@ from cpgjax.fit.acceptance import CheckRecord, checked
 from cpgjax.fit.ahead import CompileAhead
 from cpgjax.fit.build import Fitted, model_builder, rescaled
 from cpgjax.fit.config import FitConfig, default_config
-from cpgjax.fit.polish import PolishRecord, needs_polish, polished
+from cpgjax.fit.polish import PolishRecord, polished
 from cpgjax.fit.refinement import RefineRecord, refine_program, refined
 from cpgjax.fit.training import train, train_program
 from cpgjax.fit.tube import Problem, build_problem, normalisation
@@ -183,9 +183,7 @@ def fit_cycle(cycle_fit: demonstration.CycleFit, rate: float, *, config: FitConf
         best, retries = trained(key, setup, cfg, program, name, ahead), None
         if cfg.refine_steps > 0:
             best, retries = accepted(best, key, setup, cfg, program, name, ahead)
-    polish = None
-    if needs_polish(best, cfg):
-        best, polish = polished(best, training_key(key, retries.kept if retries else 0), setup, cfg, name)
+    best, polish = polished(best, training_key(key, retries.kept if retries else 0), setup, cfg, name)
     r = setup.rounding
     info = FitInfo(cfg._asdict(), int(seed), best.loss, cycle_fit.loops, cycle_fit.transient_s, cycle_fit.noise,
                    cycle_fit.harmonics, None if r is None else r._asdict(), best.period_before_scaling, best.refine,

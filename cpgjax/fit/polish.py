@@ -2,7 +2,7 @@
 
 The training's last steps still bring the learned cycle closer to the demo's, the more so the
 more joints there are: the 8-D Laikago hip/knee loop ends its 3000 steps 0.58 % of the size off
-(orbital nRMSE), and 1000 more steps bring it to 0.41 %. Training longer everywhere costs every
+(orbital nRMSE), and 1000 more steps bring it to 0.49 % (0.41-0.57 % with other keys and rates). Training longer everywhere costs every
 fit that time and lowers the share of first trainings that pass the check (4000 steps: 35 of 48
 instead of 38), so only a fit whose check passes and whose nRMSE is over ``cfg.polish_above``
 trains on: ``cfg.polish_steps`` more steps of the same tube loss from its maps, with a fresh Adam
@@ -28,21 +28,21 @@ class PolishRecord(NamedTuple):
 
     steps: int  # the extra Adam steps
     nrmse_before: float  # orbital nRMSE of the checked fit, fraction of the size
-    nrmse_after: float  # the same after the extra steps (nan where they gave no periodic orbit)
+    nrmse_after: float | None  # the same after the extra steps (None where they gave no periodic orbit)
     check: dict | None  # the polished fit's check (acceptance.CheckRecord); None where it had no orbit
     kept: bool  # whether the polished maps replaced the fit's
 
 
-def needs_polish(fitted: Fitted, cfg: FitConfig) -> bool:
-    """A fit trains on where it passed its check open-loop and its cycle is over cfg.polish_above off."""
-    return (cfg.polish_above > 0 and cfg.polish_steps > 0 and fitted.refine is None and fitted.check is not None
-            and fitted.check.passes() and shape_error(fitted.model, fitted.learned) > cfg.polish_above)
-
-
-def polished(fitted: Fitted, key, setup, cfg: FitConfig, name: str) -> tuple[Fitted, PolishRecord]:
-    """``fitted`` trained ``cfg.polish_steps`` more steps and checked again. ``key``: the key its
-    training drew from (the check's starts are the same). Returns (the better fit, the record)."""
+def polished(fitted: Fitted, key, setup, cfg: FitConfig, name: str) -> tuple[Fitted, PolishRecord | None]:
+    """``fitted`` trained ``cfg.polish_steps`` more steps and checked again, where it passed its check
+    open-loop with its cycle over cfg.polish_above off. ``key``: the key its training drew from (the
+    check's starts are the same). Returns (the better fit, the record; None where it did not train on)."""
+    if not (cfg.polish_above > 0 and cfg.polish_steps > 0 and fitted.refine is None and fitted.check is not None
+            and fitted.check.passes()):
+        return fitted, None
     before = shape_error(fitted.model, fitted.learned)
+    if before <= cfg.polish_above:
+        return fitted, None
     run = train_program(setup.problem, cfg._replace(steps=cfg.polish_steps, lr=cfg.polish_lr))
     maps, loss = run(fitted.maps, jax.random.fold_in(key, 4))
     loss = float(loss)
@@ -51,7 +51,7 @@ def polished(fitted: Fitted, key, setup, cfg: FitConfig, name: str) -> tuple[Fit
             raise InputError(f"{name}: polish diverged")
         model, t_learned = rescaled(setup.make_model(maps, 2 * np.pi / setup.cycle.period, {}), name)
     except InputError:
-        return fitted, PolishRecord(cfg.polish_steps, before, float("nan"), None, False)
+        return fitted, PolishRecord(cfg.polish_steps, before, None, None, False)
     cand = checked(Fitted(model, maps, loss, t_learned), setup.problem, cfg, jax.random.fold_in(key, 1))
     after = shape_error(cand.model, cand.learned)
     keep = cand.check.passes() and after < before
