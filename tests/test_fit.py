@@ -205,6 +205,7 @@ def test_refinement_schedule_is_optax_warmup_cosine():
     assert fit.refine_lengths(fit.default_config(refine_short=0)) == (0, 450)
 
 
+@pytest.mark.slow  # three short fits, ~9 s of training on both cores: the fast lane's timing-sensitive stream tests share them
 def test_a_fit_off_the_demo_by_more_than_the_target_trains_on():
     """A fit that passes its check with its cycle over polish_above (0.5 %) off the demo's trains on
     (cpgjax.fit.polish), and keeps the result only where it passes again and comes closer; under
