@@ -215,8 +215,8 @@ def test_a_fit_off_the_demo_by_more_than_the_target_trains_on():
 
     x = demonstration.validate(shapes.make_demo("ellipse", loops=4, noise=0.005, seed=3))
     cf = demonstration.extract_cycle(x, 100.0, "ellipse")
-    small = dict(width=16, steps=600, polish_steps=300)
-    plain = fit.fit_cycle(cf, 100.0, config=fit.default_config(**small, polish_above=0.0), seed=0).model
+    small = dict(width=16, steps=600, polish_steps=300, polish_above=0.005)
+    plain = fit.fit_cycle(cf, 100.0, config=fit.default_config(**{**small, "polish_above": 0.0}), seed=0).model
     assert plain.meta["info"]["polish"] is None
     before = report.check(plain, grid=8, n_tube=64, n_recovery=20)["orbital_nrmse"]
     assert before > 0.005
@@ -230,7 +230,7 @@ def test_a_fit_off_the_demo_by_more_than_the_target_trains_on():
     assert abs(after - rec["nrmse_after"]) < 1e-3 * after
     assert not np.array_equal(np.asarray(res.params.backward["Dense_0"]["kernel"]),
                               np.asarray(plain.params.backward["Dense_0"]["kernel"]))
-    high = fit.fit_cycle(cf, 100.0, config=fit.default_config(**small, polish_above=0.01), seed=0).model
+    high = fit.fit_cycle(cf, 100.0, config=fit.default_config(**{**small, "polish_above": 0.01}), seed=0).model
     assert high.meta["info"]["polish"] is None
 
 
