@@ -1,7 +1,10 @@
 """Shared fixtures. Fitted models are built once per session (fits take seconds)."""
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import os
+import tempfile
 
 # One BLAS thread per test worker: `pytest -n 2` on 2 cores already fills them, and oversubscribed
 # OpenBLAS threads made the demo extraction's least squares ~15x slower on a loaded host.
@@ -22,6 +25,46 @@ def pytest_configure(config):
     cache = os.path.join(str(config.rootpath), ".pytest_cache", "jax-compilation")
     jax.config.update("jax_compilation_cache_dir", os.environ.get("CPGJAX_TEST_JAX_CACHE", cache))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+# ---------------------------------------------------------------- wall-clock tests run alone
+
+def _lock(path, how):
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o600)
+    fcntl.lockf(fd, how)  # a POSIX lock: a child the test forks does not inherit it
+    return fd
+
+
+@contextlib.contextmanager
+def _turn(realtime: bool):
+    """Under xdist, a test marked ``realtime`` runs while no other worker runs a test; other tests run
+    side by side as before. Two lock files shared by the run's workers: every test takes the gate,
+    then the room (shared, or exclusive for a realtime test), then lets the gate go. A realtime test
+    waiting for the room holds the gate, so no other worker starts a test meanwhile (it cannot be
+    starved by a worker that keeps starting tests)."""
+    run = os.environ.get("PYTEST_XDIST_TESTRUNUID")
+    if not run:  # one process: nothing runs beside the test
+        yield
+        return
+    base = os.path.join(tempfile.gettempdir(), f"cpgjax-tests-{run}")
+    gate = _lock(base + ".gate", fcntl.LOCK_EX)
+    try:
+        room = _lock(base + ".room", fcntl.LOCK_EX if realtime else fcntl.LOCK_SH)
+    finally:
+        os.close(gate)  # closing the file releases its lock
+    try:
+        yield
+    finally:
+        os.close(room)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    """Setup, call and teardown of a ``realtime`` test (and the fixtures it builds) run alone: its
+    bounds are wall-clock ones (stream rates, lateness, a filmed rig's period) that the other worker's
+    compiles and training on a 2-core host can break. The others are unchanged."""
+    with _turn(item.get_closest_marker("realtime") is not None):
+        yield
 
 
 @pytest.fixture(scope="session")

@@ -194,6 +194,7 @@ def stream(model, *, feedback, duration, events=None, threshold=THRESHOLD):
     return res, seen[:res.telemetry.motion_ticks], st
 
 
+@pytest.mark.realtime
 @pytest.mark.slow  # 6-7 s: in the full suite, so the fast lane stays near 3 minutes on a fresh machine
 def test_feedback_with_nothing_held_streams_the_same_motion(model):
     dur = 1.3 * model.period
@@ -243,6 +244,7 @@ def _distance_to(points, loop):
 RELEASE_STEP_FACTOR = 2.0
 
 
+@pytest.mark.realtime
 def test_a_held_servo_holds_the_cpg_and_it_resumes_without_a_jump(model):
     P, cal = model.period, dxl_cal(model)
     t = calib.table(cal)

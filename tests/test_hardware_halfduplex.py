@@ -152,6 +152,7 @@ def test_cli_default_baud_refuses_only_a_rate_the_target_packet_cannot_fit(files
 # ---------------------------------------------------------------- streaming at the defaults
 
 
+@pytest.mark.realtime
 def test_default_rate_at_57600_baud_streams_without_collisions(files, tmp_path, capsys):
     """`cpgjax stream` with no --rate and no @BAUD: 100 Hz on a 57600 baud line, for 1 s."""
     tel_path = tmp_path / "tel.json"

@@ -99,6 +99,7 @@ def test_rate_above_what_the_baud_carries_is_refused(files, device, rate, limit,
     streamer.check_rate(cal, limit, int(device.rpartition("@")[2]) if "@" in device else 115200)  # the limit itself passes
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("rate", [200, 2000])
 def test_duration_is_wall_time(files, rate):
     """1 s at 200 Hz (held) and at the 2000 Hz limit (which this shared host may not hold:
@@ -135,6 +136,7 @@ def test_duration_is_wall_time(files, rate):
         assert not tel["degraded"], tel  # 200 Hz is held even on a loaded host: a tick's work is a small part of its 5 ms
 
 
+@pytest.mark.realtime
 def test_a_held_rate_past_the_warning_check_is_not_degraded(files):
     """Past WARN_AFTER_S the loop checks its health every tick, while it keeps recording samples."""
     m = demo.toy_model(2)
@@ -154,6 +156,7 @@ def slow_stepper(seconds):
     return step
 
 
+@pytest.mark.realtime
 def test_unholdable_rate_degrades_loudly_and_keeps_wall_time(files):
     """A CPG step of 3 ms at 1000 Hz: the host cannot even compute the rhythm in real time."""
     m = demo.toy_model(2)
@@ -179,6 +182,7 @@ def test_unholdable_rate_degrades_loudly_and_keeps_wall_time(files):
 # ---------------------------------------------------------------- (b) stop latency
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_signal_takes_effect_within_100_ms_at_2000_hz(files, sig, code):
     """Measured from just before the signal is sent to the first ramp packet the device
@@ -208,6 +212,7 @@ def test_signal_takes_effect_within_100_ms_at_2000_hz(files, sig, code):
     assert t_exit - t_sig < 5.0 and released
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("rate, step_s", [(2.0, 0.0), (1000.0, 0.003)], ids=["2Hz", "1000Hz-slow-cpg"])
 def test_stop_request_takes_effect_within_100_ms_at_any_rate(files, rate, step_s):
     """A 0.5 s tick (no sleep may hide a stop request) and a degraded loop (catch-up capped)."""

@@ -229,6 +229,7 @@ def rig_demo(tmp_path_factory):
     return out, demo.run(out, d)
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_demo_rig_shrunk_runs_the_whole_real_robot_path_and_reports_the_imitator_against_the_mentor(rig_demo):
     """Babbling over the pty and the MJPEG stream, imitate --inverse, the CPG streamed over the pty while
@@ -250,6 +251,7 @@ def test_demo_rig_shrunk_runs_the_whole_real_robot_path_and_reports_the_imitator
     assert not any(f.startswith(".camera-recording") for f in os.listdir(out))
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_a_camera_dropped_while_the_cpg_plays_ends_the_record_in_one_line_and_the_servos_rest(rig_demo, tmp_path):
     import subprocess
