@@ -35,27 +35,58 @@ def _lock(path, how):
     return fd
 
 
+_ROOM: list = []  # this worker's room descriptors, innermost last
+
+
+def _enter(base: str, alone: bool) -> int:
+    """Through the gate into the room: shared, or exclusive where ``alone``. One waiting to be alone
+    holds the gate, so no other worker starts a test meanwhile (it cannot be starved by a worker that
+    keeps starting tests)."""
+    gate = _lock(base + ".gate", fcntl.LOCK_EX)
+    try:
+        return _lock(base + ".room", fcntl.LOCK_EX if alone else fcntl.LOCK_SH)
+    finally:
+        os.close(gate)  # closing the file releases its lock
+
+
+def _base():
+    run = os.environ.get("PYTEST_XDIST_TESTRUNUID")  # None in one process: nothing runs beside the test
+    return os.path.join(tempfile.gettempdir(), f"cpgjax-tests-{run}") if run else None
+
+
 @contextlib.contextmanager
 def _turn(realtime: bool):
     """Under xdist, a test marked ``realtime`` runs while no other worker runs a test; other tests run
-    side by side as before. Two lock files shared by the run's workers: every test takes the gate,
-    then the room (shared, or exclusive for a realtime test), then lets the gate go. A realtime test
-    waiting for the room holds the gate, so no other worker starts a test meanwhile (it cannot be
-    starved by a worker that keeps starting tests)."""
-    run = os.environ.get("PYTEST_XDIST_TESTRUNUID")
-    if not run:  # one process: nothing runs beside the test
+    side by side as before (two lock files shared by the run's workers: a gate and a room)."""
+    base = _base()
+    if base is None:
         yield
         return
-    base = os.path.join(tempfile.gettempdir(), f"cpgjax-tests-{run}")
-    gate = _lock(base + ".gate", fcntl.LOCK_EX)
-    try:
-        room = _lock(base + ".room", fcntl.LOCK_EX if realtime else fcntl.LOCK_SH)
-    finally:
-        os.close(gate)  # closing the file releases its lock
+    _ROOM.append(_enter(base, realtime))
     try:
         yield
     finally:
-        os.close(room)
+        os.close(_ROOM.pop())
+
+
+@contextlib.contextmanager
+def alone():
+    """Within a test: the block runs while no other worker runs a test (the wall-clock part of a long
+    test, so the other worker idles only for that part)."""
+    base = _base()
+    if base is None:
+        yield
+        return
+    held = bool(_ROOM)
+    if held:
+        os.close(_ROOM.pop())  # the test's shared place in the room
+    fd = _enter(base, True)
+    try:
+        yield
+    finally:
+        os.close(fd)
+        if held:
+            _ROOM.append(_enter(base, False))
 
 
 @pytest.hookimpl(hookwrapper=True)

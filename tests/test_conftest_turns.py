@@ -5,13 +5,17 @@ from __future__ import annotations
 import multiprocessing as mp
 import time
 
-from tests.conftest import _turn
+from tests.conftest import _turn, alone
+
+CTX = mp.get_context("spawn")  # a fresh interpreter: no fork of the worker's JAX threads
 
 
-def _hold(run, realtime, inside, seconds, out):
+def _hold(run, realtime, inside, seconds, out, ready=None):
     import os
 
     os.environ["PYTEST_XDIST_TESTRUNUID"] = run
+    if ready is not None:
+        ready.set()  # about to ask for its turn
     with _turn(realtime):
         inside.set()
         out.put(("in", time.monotonic()))
@@ -20,8 +24,8 @@ def _hold(run, realtime, inside, seconds, out):
 
 
 def _spawn(run, realtime, seconds, out):
-    inside = mp.Event()
-    p = mp.get_context("fork").Process(target=_hold, args=(run, realtime, inside, seconds, out))
+    inside = CTX.Event()
+    p = CTX.Process(target=_hold, args=(run, realtime, inside, seconds, out))
     p.start()
     assert inside.wait(10), "the worker never got its turn"
     return p
@@ -29,13 +33,15 @@ def _spawn(run, realtime, seconds, out):
 
 def test_a_realtime_test_waits_for_the_running_test_and_blocks_the_next(monkeypatch):
     run = f"turns-{time.monotonic_ns()}"
-    out = mp.get_context("fork").Queue()
+    out = CTX.Queue()
     other = _spawn(run, False, 0.4, out)  # a plain test runs on another worker
     monkeypatch.setenv("PYTEST_XDIST_TESTRUNUID", run)
     with _turn(True):  # waits for it to end
         t_in = time.monotonic()
-        late = mp.get_context("fork").Process(target=_hold, args=(run, False, mp.Event(), 0.0, out))
-        late.start()  # a plain test asked for meanwhile waits for this one
+        ev, ready = CTX.Event(), CTX.Event()  # kept referenced until the child has them
+        late = CTX.Process(target=_hold, args=(run, False, ev, 0.0, out, ready))
+        late.start()
+        assert ready.wait(10)  # a plain test asked for meanwhile waits for this one
         time.sleep(0.3)
         t_out = time.monotonic()
     other.join(5), late.join(5)
@@ -48,7 +54,7 @@ def test_a_realtime_test_waits_for_the_running_test_and_blocks_the_next(monkeypa
 
 def test_plain_tests_run_side_by_side(monkeypatch):
     run = f"turns-{time.monotonic_ns()}"
-    out = mp.get_context("fork").Queue()
+    out = CTX.Queue()
     other = _spawn(run, False, 0.5, out)
     monkeypatch.setenv("PYTEST_XDIST_TESTRUNUID", run)
     with _turn(False):
@@ -56,3 +62,24 @@ def test_plain_tests_run_side_by_side(monkeypatch):
     other.join(5)
     stamps = dict(out.get(timeout=5) for _ in range(2))
     assert t_in < stamps["out"], (t_in, stamps)
+
+
+def test_a_block_alone_inside_a_plain_test_waits_for_the_other_worker_and_rejoins(monkeypatch):
+    run = f"turns-{time.monotonic_ns()}"
+    out = CTX.Queue()
+    monkeypatch.setenv("PYTEST_XDIST_TESTRUNUID", run)
+    with _turn(False):  # this worker's plain test ...
+        other = _spawn(run, False, 0.4, out)  # ... beside the other worker's
+        with alone():  # its wall-clock part waits for the other test to end
+            t_in = time.monotonic()
+        # after the block the test is back in the room: another worker's realtime test waits for its end
+        ev, ready = CTX.Event(), CTX.Event()  # kept referenced until the child has them
+        late = CTX.Process(target=_hold, args=(run, True, ev, 0.0, out, ready))
+        late.start()
+        assert ready.wait(10)
+        time.sleep(0.3)
+        t_end = time.monotonic()
+    other.join(5), late.join(5)
+    stamps = [out.get(timeout=5) for _ in range(4)]
+    assert t_in >= stamps[1][1], (t_in, stamps)
+    assert stamps[2][0] == "in" and stamps[2][1] >= t_end, (t_end, stamps)

@@ -4,6 +4,7 @@ and `cpgjax demo --rig`.
 Fast: the pure pieces (the recording resampled onto the puppet's time, the babbling folder read back,
 old and new) and bad input, each one line and exit 2 before anything heavy. Slow: `cpgjax demo --rig`
 shrunk (a small loop, few trials, the rig at 4x), end to end over the pty and the MJPEG stream."""
+import contextlib
 import json
 import os
 import re
@@ -17,6 +18,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 from cpgjax import cli  # noqa: E402
 from cpgjax.errors import InputError  # noqa: E402
 from cpgjax.live import recording as rec_io  # noqa: E402
+from tests.conftest import alone  # noqa: E402
 
 
 def _one_line_error(capsys, pattern):
@@ -224,13 +226,24 @@ def rig_demo(tmp_path_factory):
     from cpgjax.live import demo
 
     out = str(tmp_path_factory.mktemp("rig") / "demo")
+    run_cli = demo._cli
+
+    def played_alone(argv, what, timeout=None):  # the filmed stream's period is a wall-clock figure
+        with (alone() if argv[0] == "stream" else contextlib.nullcontext()):
+            return run_cli(argv, what, timeout)
+
+    monkeypatch = pytest.MonkeyPatch()
+    monkeypatch.setattr(demo, "_cli", played_alone)
     d = demo.RigDemo(time_factor=4.0, trials=400, seed=2, inverse_steps=800, fit_steps=1000, progress=False,
                      mentor=mt.default_config(shape="ellipse", size=14.0, period=4.0, loops=4.0))
-    return out, demo.run(out, d)
+    try:
+        return out, demo.run(out, d)
+    finally:
+        monkeypatch.undo()
 
 
-@pytest.mark.realtime
 @pytest.mark.slow
+@pytest.mark.xdist_group("rig")  # one worker builds the rig demo for both
 def test_demo_rig_shrunk_runs_the_whole_real_robot_path_and_reports_the_imitator_against_the_mentor(rig_demo):
     """Babbling over the pty and the MJPEG stream, imitate --inverse, the CPG streamed over the pty while
     the rig's stream is filmed: the outputs `cpgjax demo` writes, and the imitator's loop near the mentor's."""
@@ -251,8 +264,8 @@ def test_demo_rig_shrunk_runs_the_whole_real_robot_path_and_reports_the_imitator
     assert not any(f.startswith(".camera-recording") for f in os.listdir(out))
 
 
-@pytest.mark.realtime
 @pytest.mark.slow
+@pytest.mark.xdist_group("rig")  # one worker builds the rig demo for both
 def test_a_camera_dropped_while_the_cpg_plays_ends_the_record_in_one_line_and_the_servos_rest(rig_demo, tmp_path):
     import subprocess
     import sys
@@ -260,7 +273,7 @@ def test_a_camera_dropped_while_the_cpg_plays_ends_the_record_in_one_line_and_th
     from cpgjax.rig.rig import Rig
 
     out, _ = rig_demo
-    with Rig(rc.default_config(time_factor=4.0)) as r:
+    with alone(), Rig(rc.default_config(time_factor=4.0)) as r:
         argv = [sys.executable, "-m", "cpgjax.cli", "stream", os.path.join(out, "cpg.npz"), "--device", r.device, "--calibration",
                 r.calibration_path, "--record", str(tmp_path / "rec"), "--camera", r.url, "--mentor", os.path.join(out, "mentor.mp4"),
                 "--marker-samples", os.path.join(out, "marker_samples.npy"), "--time-factor", "4", "--duration", "6"]
