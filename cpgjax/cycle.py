@@ -73,18 +73,35 @@ def fit_fourier(phase, values, max_harmonics: int = 40):
     return coef, float(np.sqrt(rss / (n * values.shape[1])))
 
 
+def _segment_distance(p: np.ndarray, a: np.ndarray, ab: np.ndarray) -> np.ndarray:
+    """Distance of points p [..., D] to the segments a + t ab, t in [0, 1] (broadcast)."""
+    ap = p - a
+    t = np.clip(np.sum(ap * ab, -1) / np.maximum(np.sum(ab * ab, -1), 1e-30), 0.0, 1.0)
+    return np.linalg.norm(ap - t[..., None] * ab, axis=-1)
+
+
 def polyline_distance(points: np.ndarray, curve: np.ndarray) -> np.ndarray:
-    """Distance of each point [N, D] to the closed polyline ``curve`` [M, D]."""
-    a = curve
-    b = np.roll(curve, -1, axis=0)
-    ab = b - a
+    """Distance of each point [N, D] to the closed polyline ``curve`` [M, D].
+
+    Exact, but only segments that can be the nearest are measured: every point of a segment is within
+    half its length of one of its ends, so a segment whose nearer end is farther than the nearest
+    vertex plus half its length (with a margin for rounding) cannot hold the minimum."""
+    points = np.asarray(points, float)
+    a = np.asarray(curve, float)
+    ab = np.roll(a, -1, axis=0) - a
+    half = 0.5 * np.linalg.norm(ab, axis=1)
+    aa = np.sum(a * a, 1)
     out = np.empty(len(points))
     for i0 in range(0, len(points), 256):
         p = points[i0 : i0 + 256]
-        ap = p[:, None, :] - a[None]
-        t = np.clip(np.sum(ap * ab[None], -1) / np.maximum(np.sum(ab * ab, -1), 1e-30)[None], 0.0, 1.0)
-        d = np.linalg.norm(ap - t[..., None] * ab[None], axis=-1)
-        out[i0 : i0 + 256] = d.min(1)
+        v = np.sqrt(np.maximum(np.sum(p * p, 1)[:, None] + aa[None] - 2.0 * p @ a.T, 0.0))  # vertex distances
+        ends = np.minimum(v, np.roll(v, -1, axis=1))
+        bound = v.min(1, keepdims=True)
+        slack = 1e-6 * (1.0 + bound + half.max())
+        pi, si = np.nonzero(ends - half[None] <= bound + slack)
+        d = np.full(len(p), np.inf)
+        np.minimum.at(d, pi, _segment_distance(p[pi], a[si], ab[si]))
+        out[i0 : i0 + 256] = d
     return out
 
 

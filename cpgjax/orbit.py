@@ -50,14 +50,23 @@ def normalised(model):
                           **({} if demo is None else {"demo_coef": norm(demo)}))
 
 
-def orbital_error(model, learned: np.ndarray) -> dict:
-    """RMS and Hausdorff distance of a learned cycle [n, D] to the demo's loop, as fractions of its size.
-
-    Where the fit rounded a sharp turn, the demo's loop is the one before the rounding (``model.demo_coef``):
-    the errors include the rounding."""
+def _demo_loop(model):
+    """(the demo's loop [2048, D], its size): where the fit rounded a sharp turn, the loop before the
+    rounding (``model.demo_coef``), so the errors include the rounding."""
     ref = model.cycle if getattr(model, "demo_coef", None) is None else model.cycle._replace(coef=model.demo_coef)
-    demo = cyc.sample(ref, 2048)
-    size = cyc.size(ref)
+    return cyc.sample(ref, 2048), cyc.size(ref)
+
+
+def orbital_nrmse(model, learned: np.ndarray) -> float:
+    """RMS distance of a learned cycle [n, D] to the demo's loop, as a fraction of its size (any rounding included)."""
+    demo, size = _demo_loop(model)
+    return float(np.sqrt(np.mean(cyc.polyline_distance(learned, demo) ** 2)) / size)
+
+
+def orbital_error(model, learned: np.ndarray) -> dict:
+    """RMS (``orbital_nrmse``) and Hausdorff distance of a learned cycle [n, D] to the demo's loop, as
+    fractions of its size, any rounding included."""
+    demo, size = _demo_loop(model)
     d_ld = cyc.polyline_distance(learned, demo)
     return {"orbital_nrmse": float(np.sqrt(np.mean(d_ld**2)) / size), "hausdorff": cyc.hausdorff(learned, demo) / size}
 

@@ -81,7 +81,7 @@ def checked(fitted: Fitted, pr: Problem, cfg: FitConfig, key, ahead=None) -> Fit
 def shape_error(model: Model, learned: np.ndarray) -> float:
     """Orbital nRMSE of the learned cycle (normalised units) against the demo cycle, as the report measures it."""
     in_units = learned * np.asarray(model.params.scale) + np.asarray(model.params.center)
-    return orbit.orbital_error(model, in_units)["orbital_nrmse"]
+    return orbit.orbital_nrmse(model, in_units)  # the report's figure, without its Hausdorff distance
 
 
 def check_warning(info: dict, name: str) -> str | None:
