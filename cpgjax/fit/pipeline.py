@@ -183,7 +183,7 @@ def fit_cycle(cycle_fit: demonstration.CycleFit, rate: float, *, config: FitConf
         best, retries = trained(key, setup, cfg, program, name, ahead), None
         if cfg.refine_steps > 0:
             best, retries = accepted(best, key, setup, cfg, program, name, ahead)
-    best, polish = polished(best, training_key(key, retries.kept if retries else 0), setup, cfg, name)
+    best, polish = polished(best, training_key(key, retries.kept if retries else 0), setup, cfg, name, ahead.polish)
     r = setup.rounding
     info = FitInfo(cfg._asdict(), int(seed), best.loss, cycle_fit.loops, cycle_fit.transient_s, cycle_fit.noise,
                    cycle_fit.harmonics, None if r is None else r._asdict(), best.period_before_scaling, best.refine,

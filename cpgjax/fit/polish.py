@@ -20,7 +20,7 @@ from cpgjax.errors import InputError
 from cpgjax.fit.acceptance import checked, shape_error
 from cpgjax.fit.build import Fitted, rescaled
 from cpgjax.fit.config import FitConfig
-from cpgjax.fit.training import train_program
+from cpgjax.fit.training import polish_config, train_program
 
 
 class PolishRecord(NamedTuple):
@@ -33,17 +33,19 @@ class PolishRecord(NamedTuple):
     kept: bool  # whether the polished maps replaced the fit's
 
 
-def polished(fitted: Fitted, key, setup, cfg: FitConfig, name: str) -> tuple[Fitted, PolishRecord | None]:
+def polished(fitted: Fitted, key, setup, cfg: FitConfig, name: str, program=None) -> tuple[Fitted, PolishRecord | None]:
     """``fitted`` trained ``cfg.polish_steps`` more steps and checked again, where it passed its check
     open-loop with its cycle over cfg.polish_above off. ``key``: the key its training drew from (the
-    check's starts are the same). Returns (the better fit, the record; None where it did not train on)."""
+    check's starts are the same). ``program``: ``train_program(setup.problem, polish_config(cfg))``
+    compiled ahead (CompileAhead.polish), if any. Returns (the better fit, the record; None where it
+    did not train on)."""
     if not (cfg.polish_above > 0 and cfg.polish_steps > 0 and fitted.refine is None and fitted.check is not None
             and fitted.check.passes()):
         return fitted, None
     before = shape_error(fitted.model, fitted.learned)
     if before <= cfg.polish_above:
         return fitted, None
-    run = train_program(setup.problem, cfg._replace(steps=cfg.polish_steps, lr=cfg.polish_lr))
+    run = train_program(setup.problem, polish_config(cfg)) if program is None else program
     maps, loss = run(fitted.maps, jax.random.fold_in(key, 4))
     loss = float(loss)
     try:

@@ -46,6 +46,11 @@ def train(key, pr: Problem, cfg: FitConfig, program=None):
     return mp, float(loss)
 
 
+def polish_config(cfg: FitConfig) -> FitConfig:
+    """The training settings of the polish (cpgjax.fit.polish): its steps at its peak learning rate."""
+    return cfg._replace(steps=cfg.polish_steps, lr=cfg.polish_lr)
+
+
 def train_program(pr: Problem, cfg: FitConfig):
     """The jit-compiled training loop: (initial maps, key) -> (maps, mean loss of the last 100 steps)."""
     tx = optax.adam(optax.warmup_cosine_decay_schedule(0.0, cfg.lr, min(200, cfg.steps // 10), cfg.steps, cfg.lr * 0.01))
