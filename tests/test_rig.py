@@ -26,6 +26,7 @@ from cpgjax.rig import config as rc  # noqa: E402
 from cpgjax.rig import servos as rs  # noqa: E402
 from cpgjax.rig.rig import Rig  # noqa: E402
 from cpgjax.vision import marker  # noqa: E402
+from tests.conftest import alone  # noqa: E402
 
 RED = np.array(puppet.MARKER_RGB) * 255
 
@@ -192,7 +193,9 @@ def test_cpgjax_stream_over_the_rig_moves_the_puppet(tmp_path):
                             offset=np.array([0.065, 0.12]))  # spool lengths (m) inside the left arm's range
     path = str(tmp_path / "spools.npz")
     save(path, fit.fit(demo, 100.0, config=fit.default_config(width=16, steps=600)).model)
-    with Rig(_cfg(time_factor=1.0, calibration_out=str(tmp_path / "servos.toml"))) as r:
+    # The rig's physics runs at 1x wall time: alone (conftest), or a loaded host's other worker can starve it
+    # (CI: it fell 1.19 s behind, and the release was still unread at the check below).
+    with alone(), Rig(_cfg(time_factor=1.0, calibration_out=str(tmp_path / "servos.toml"))) as r:
         uv, done = [], threading.Event()
 
         def sample():
@@ -208,6 +211,9 @@ def test_cpgjax_stream_over_the_rig_moves_the_puppet(tmp_path):
             done.set()
             th.join()
         assert rc_ == 0
+        end = time.monotonic() + 5.0  # the release's bytes are written; the emulated controller reads them on its thread
+        while not r.maestro.released and time.monotonic() < end:
+            time.sleep(0.02)
         assert r.maestro.target_packets > 100 and r.maestro.released
         span = np.ptp(np.array(uv), axis=0)
         assert span.max() > 30, span
