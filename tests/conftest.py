@@ -89,6 +89,13 @@ def alone():
             _ROOM.append(_enter(base, False))
 
 
+def pytest_collection_modifyitems(config, items):
+    """The ``realtime`` tests first (otherwise in collection order): at the start they meet only each
+    other and short tests, not a long fit or the rig demo's 200 s setup that one of them would wait out
+    while the other worker idles. Every worker sorts alike, so xdist's collections still agree."""
+    items.sort(key=lambda item: item.get_closest_marker("realtime") is None)
+
+
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_protocol(item, nextitem):
     """Setup, call and teardown of a ``realtime`` test (and the fixtures it builds) run alone: its

@@ -295,6 +295,7 @@ def test_a_held_servo_holds_the_cpg_and_it_resumes_without_a_jump(model):
     assert st["held"] == {1: None, 2: None}
 
 
+@pytest.mark.realtime
 def test_failed_reads_are_counted_and_the_stream_goes_on(model):
     events = {10: lambda dev: dev.spoil_reads(2, "crc"), 30: lambda dev: dev.spoil_reads(2, "silent")}
     res, _, st = stream(model, feedback=True, duration=1.0, events=events)
@@ -304,6 +305,7 @@ def test_failed_reads_are_counted_and_the_stream_goes_on(model):
     assert tel.feedback_reads + tel.feedback_failed == tel.motion_ticks and tel.feedback_held_ticks == 0
 
 
+@pytest.mark.realtime
 def test_a_run_of_failed_reads_stops_the_stream_safely(model, files, tmp_path, capsys):
     """The servos stop answering the reads (their TX line cut, say) after 25 good ones: the stream
     ramps to rest and releases them, and says why in one line."""
@@ -329,6 +331,7 @@ def test_a_run_of_failed_reads_stops_the_stream_safely(model, files, tmp_path, c
     assert [st["goal"][i] for i in IDS] == list(calib.device_units(cal, calib.to_output(t, t.rest)))  # ramped to rest
 
 
+@pytest.mark.realtime
 def test_cli_feedback_stream_reports_its_reads(files, tmp_path, capsys):
     with emulator.DynamixelEmulator(ids=IDS, baud=BAUD) as dev:
         rc = cli.main(["stream", files["model"], "--device", f"dynamixel:{dev.port}", "--calibration", files["dynamixel"],
@@ -346,6 +349,7 @@ def test_cli_feedback_stream_reports_its_reads(files, tmp_path, capsys):
     assert tel["read_us"]["p50"] is not None and st["collisions"] <= tel["feedback_failed"], (st["collisions"], tel)
 
 
+@pytest.mark.realtime
 def test_health_answers_the_line_garbles_are_counted_and_only_a_run_of_them_stops(model):
     # A noisy line garbles a health answer's CRC now and then: counted, the stream goes on (it stopped at
     # once before, and a loaded 2-core host's late emulator did this to the stream beside the rig's camera).
