@@ -20,13 +20,28 @@ refines only where every training misses; the pins stayed bit for bit the same, 
 Session 17 added polish (cpgjax.fit.polish) to the record: three config keys and "polish": null
 (none of the three trains on: two are refined, one has no check); the maps stayed bit for bit.
 
-Regenerate (only where a change of the fit's results is intended): python -m tests.test_fit_pinned --write
+Bit for bit holds on one kind of machine only: XLA compiles for the host's vector units, so the
+float32 rounding of the same program differs between CPUs with and without AVX-512 (seen
+2026-12-18: a 2-core AMD EPYC without AVX-512 trained the "open" maps 1e-7 to 1.4e-6 off the pins
+made on an AVX-512 host; the refinements amplify that to 1.6 % of omega). So the pins are sets,
+one per machine kind and jaxlib version (``numerics()``):
+
+- a set for this kind: everything bit for bit, as above;
+- none: the "open" case within float32 drift of the first set (weights and rollouts within 1e-4,
+  70 x the drift measured across the two CPUs; a change of the fit's loss, sampling or steps moves
+  them by more than 1e-3), and every case's record the same in what does not drift: its keys and
+  its decisions (which fit was kept, how many retries and refinement attempts, their step counts).
+  Add this kind's set with --write, which keeps the others.
+
+Regenerate (only where a change of the fit's results is intended; then every set, on its machine):
+python -m tests.test_fit_pinned --write
 """
 from __future__ import annotations
 
 import hashlib
 import json
 import os
+import platform
 import sys
 
 import numpy as np
@@ -43,6 +58,21 @@ CASES = {
                      refine_batch=16), 1),
 }
 ROLLOUT_STEPS = 200
+DRIFT = 1e-4  # where this machine kind has no set: the "open" case's weights and rollouts within this of the first set's
+
+
+def numerics() -> str:
+    """The kind of machine whose float32 rounding a set of pins holds for: CPU architecture, AVX-512 or not, jaxlib."""
+    import jaxlib
+
+    flags = ""
+    try:
+        with open("/proc/cpuinfo") as f:
+            flags = next((line for line in f if line.startswith(("flags", "Features"))), "")
+    except OSError:
+        pass
+    vec = "avx512" if " avx512f" in flags else ("avx2" if " avx2" in flags else "novec")
+    return f"{platform.machine()}-{vec}-jaxlib{jaxlib.__version__}"
 
 
 def _cycle_fit(data) -> demonstration.CycleFit:
@@ -104,26 +134,81 @@ def _run(case: str, cf: demonstration.CycleFit):
     return res, _weights(res.model), _rollouts(res.model)
 
 
-@pytest.fixture(scope="module")
-def pins():
-    if not os.path.exists(DATA + ".npz"):
-        pytest.skip("no pins (python -m tests.test_fit_pinned --write)")
+def _load():
+    """(arrays, {machine kind: {case: expected}}): the shared cycle as "cycle/*", each set's arrays as "kind/case/name"."""
     with np.load(DATA + ".npz") as data:
         arrays = {k: data[k] for k in data.files}
     with open(DATA + ".json") as f:
-        return arrays, json.load(f)
+        return arrays, json.load(f)["sets"]
+
+
+@pytest.fixture(scope="module")
+def pins():
+    arrays, sets = _load()
+    kind = numerics() if numerics() in sets else None
+    return arrays, sets, kind
+
+
+def _decisions(info):
+    """What a fit decided, which float32 drift does not change: the record's keys, the kept fit, the
+    retries and the refinement attempts with their steps."""
+    def keys(x):
+        return {k: keys(v) for k, v in x.items()} if isinstance(x, dict) else type(x).__name__
+
+    def attempts(refine):
+        return None if refine is None else [(a["steps"], a["lr_scale"]) for a in refine["attempts"]] + [refine["kept"]]
+
+    retries = info["retries"]
+    return (keys(_timeless({k: v for k, v in info.items() if k not in ("refine", "retries", "check")})),
+            attempts(info["refine"]), info["check"] is None,
+            None if retries is None else (retries["kept"], [(f["retry"], attempts(f["refine"])) for f in retries["fits"]]))
+
+
+_RUNS: dict = {}
+
+
+def _ran(case: str, arrays):
+    """_run(case) on the pinned cycle, once per test process."""
+    if case not in _RUNS:
+        _RUNS[case] = _run(case, _cycle_fit(arrays))
+    return _RUNS[case]
+
+
+def _assert_within_drift(case: str, ref: str, arrays, sets):
+    """This machine's fit of ``case`` against the ``ref`` kind's pins, where bit for bit cannot hold."""
+    res, weights, roll = _ran(case, arrays)
+    exp = sets[ref][case]
+    assert _decisions(res.model.meta["info"]) == _decisions(exp["info"]), f"{case}: the fit decided otherwise than the {ref} pins"
+    assert {k: v for k, v in res.model.meta.items() if k != "info"} == exp["meta"]
+    if case == "open":
+        for k, w in weights.items():
+            np.testing.assert_allclose(w, arrays[f"{ref}/{case}/{k}"], rtol=0, atol=DRIFT, err_msg=k)
+        np.testing.assert_allclose(roll, arrays[f"{ref}/{case}/rollout"], rtol=0, atol=DRIFT)
+        assert res.loss == pytest.approx(exp["loss"], rel=DRIFT)
+
+
+def test_the_open_fit_is_within_float32_drift_of_the_other_kinds_pins(pins):
+    """The check a machine kind without its own set gets, run against the sets of the other kinds."""
+    arrays, sets, kind = pins
+    others = [k for k in sets if k != kind]
+    assert others, "one set of pins only: make another machine kind's (--write on it) to test the drift check"
+    for ref in others:
+        _assert_within_drift("open", ref, arrays, sets)
 
 
 @pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.slow) if c != "open" else c for c in CASES])  # "open" in the fast lane
 def test_fit_is_pinned(case, pins, tmp_path):
-    arrays, expected = pins
-    res, weights, roll = _run(case, _cycle_fit(arrays))
-    exp = expected[case]
+    arrays, sets, kind = pins
+    res, weights, roll = _ran(case, arrays)
     info = res.model.meta["info"]
+    if kind is None:  # no set for this kind of machine: what float32 drift leaves the same (module docstring)
+        _assert_within_drift(case, next(iter(sets)), arrays, sets)
+        return
+    exp = sets[kind][case]
     for k, w in weights.items():  # exact arrays first: a mismatch says where
-        np.testing.assert_array_equal(w, arrays[f"{case}/{k}"], err_msg=k)
+        np.testing.assert_array_equal(w, arrays[f"{kind}/{case}/{k}"], err_msg=k)
     assert _sha(weights) == exp["weights_sha256"]
-    np.testing.assert_array_equal(roll, arrays[f"{case}/rollout"])
+    np.testing.assert_array_equal(roll, arrays[f"{kind}/{case}/rollout"])
     assert hashlib.sha256(roll.tobytes()).hexdigest() == exp["rollout_sha256"]
     assert res.loss == exp["loss"]
     assert json.dumps(_timeless(info)) == json.dumps(exp["info"])  # same keys, same order, same values
@@ -142,8 +227,6 @@ def test_the_pinned_cycle_is_the_ellipse_demos():
     """Where this fails and the pins pass, the demo extraction changed, not the fit."""
     from cpgjax import shapes
 
-    if not os.path.exists(DATA + ".npz"):
-        pytest.skip("no pins")
     with np.load(DATA + ".npz") as data:
         cf = _cycle_fit(data)
     x = demonstration.validate(shapes.make_demo("ellipse", loops=4, noise=0.005, seed=3))
@@ -162,11 +245,18 @@ def _write():
     stats = {"loops": cf.loops, "transient_s": cf.transient_s, "noise": cf.noise, "harmonics": cf.harmonics}
     arrays = {"cycle/coef": cf.cycle.coef, "cycle/period": np.float64(cf.cycle.period),
               "cycle/stats": np.frombuffer(json.dumps(stats).encode(), np.uint8)}
-    expected = {}
+    kind, expected, sets = numerics(), {}, {}
+    if os.path.exists(DATA + ".npz"):  # keep the other machine kinds' sets (made from this same cycle)
+        old, sets = _load()
+        same = old["cycle/coef"].shape == arrays["cycle/coef"].shape and np.allclose(old["cycle/coef"], arrays["cycle/coef"], rtol=0, atol=1e-9)
+        if not same:
+            sys.exit("the ellipse demo's cycle changed: every machine kind's pins must be made again; remove the pins first")
+        arrays = {k: v for k, v in old.items() if not k.startswith(kind + "/")}  # the stored cycle: the sets share it
+        cf = _cycle_fit(arrays)
     for case in CASES:
         res, weights, roll = _run(case, cf)
-        arrays.update({f"{case}/{k}": w for k, w in weights.items()})
-        arrays[f"{case}/rollout"] = roll
+        arrays.update({f"{kind}/{case}/{k}": w for k, w in weights.items()})
+        arrays[f"{kind}/{case}/rollout"] = roll
         try:
             json.dumps(res.model.meta, allow_nan=False)
             saveable = True
@@ -175,11 +265,12 @@ def _write():
         expected[case] = {"weights_sha256": _sha(weights), "rollout_sha256": hashlib.sha256(roll.tobytes()).hexdigest(),
                           "loss": res.loss, "saveable": saveable, "info": _timeless(res.model.meta["info"]),
                           "meta": {k: v for k, v in res.model.meta.items() if k != "info"}}
-        print(case, expected[case]["weights_sha256"], f"{res.seconds:.1f} s", file=sys.stderr)
+        print(kind, case, expected[case]["weights_sha256"], f"{res.seconds:.1f} s", file=sys.stderr)
+    sets[kind] = expected
     os.makedirs(os.path.dirname(DATA), exist_ok=True)
     np.savez(DATA + ".npz", **arrays)
     with open(DATA + ".json", "w") as f:
-        json.dump(expected, f, indent=1)
+        json.dump({"sets": sets}, f, indent=1)
         f.write("\n")
 
 
