@@ -188,8 +188,9 @@ def stream(model, *, feedback, duration, events=None, threshold=THRESHOLD):
         time.sleep(0.05)
         st = dev.state()
     # Nothing collides unless the host gave up on a read's answers past their deadline (its line time
-    # plus 20 ms): a stall of this whole process on a loaded host can delay the emulator that long.
-    assert st["collisions"] <= res.telemetry.feedback_failed and set(st["bad_packets"]) <= {"collision"}, st
+    # plus 20 ms): a stall of this whole process on a loaded host can delay the emulator that long. Each
+    # read given up on has one late answer per servo that the host's next write can run into.
+    assert st["collisions"] <= len(IDS) * res.telemetry.feedback_failed and set(st["bad_packets"]) <= {"collision"}, st
     assert st["released"], st
     return res, seen[:res.telemetry.motion_ticks], st
 
@@ -346,7 +347,7 @@ def test_cli_feedback_stream_reports_its_reads(files, tmp_path, capsys):
     assert tel["feedback_reads"] + tel["feedback_failed"] == tel["motion_ticks"] == st["sync_reads"]
     # Nothing collides unless the host gave up on a read's answers past their deadline (a stalled emulator on a
     # loaded host answers that late): as in ``stream``.
-    assert tel["read_us"]["p50"] is not None and st["collisions"] <= tel["feedback_failed"], (st["collisions"], tel)
+    assert tel["read_us"]["p50"] is not None and st["collisions"] <= len(IDS) * tel["feedback_failed"], (st["collisions"], tel)
 
 
 @pytest.mark.realtime
@@ -360,6 +361,24 @@ def test_health_answers_the_line_garbles_are_counted_and_only_a_run_of_them_stop
     # Three in a row are a fault: the line is broken, not noisy.
     res, _, st = stream(model, feedback=False, duration=2.0, events={5: lambda dev: dev.garble_reads(3)})
     assert res.code == 1 and res.rested and "3 health answers in a row garbled on the line" in res.reason, res.reason
+
+
+def test_a_health_answer_of_the_wrong_length_counts_as_garbled_and_only_a_run_of_them_stops(model):
+    # A feedback read's late answer (ID 1's present position, 4 bytes) taken for ID 1's health answer (29
+    # bytes) stopped a stream at once in CI, on a host that stalled past the read's deadline.
+    from cpgjax.hardware import dynamixel as dxl
+
+    bus = buses.make(dxl_cal(model))
+    req = bus.poll(0)
+    stale = dxl.status(req.reply, 0, (2000).to_bytes(4, "little"))
+    verdict = bus.check(req, dxl.PacketReader().feed(stale)[0])
+    assert isinstance(verdict, buses.Garbled) and "answered 4 bytes, expected 29" in verdict
+    run = 0
+    for _ in range(buses.GARBLED_IN_A_ROW - 1):
+        fault, run = buses.health_fault(verdict, run)
+        assert fault is None
+    fault, run = buses.health_fault(verdict, run)
+    assert fault.endswith("(3 health answers in a row garbled on the line)")
 
 
 def test_a_late_answer_to_an_earlier_read_does_not_shift_this_read(model):

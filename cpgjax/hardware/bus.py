@@ -46,8 +46,9 @@ class DeviceFault(Exception):
 
 
 class Garbled(str):
-    """A health check's verdict on an answer the line garbled (a bad checksum or framing), not on what the
-    device said: a noisy or briefly colliding line, so the stream counts it and stops only when it repeats."""
+    """A health check's verdict on an answer the line garbled (a bad checksum or framing) or one of the wrong
+    length (the late answer to a read the host gave up on), not on what the device said: a noisy or briefly
+    colliding line, so the stream counts it and stops only when it repeats."""
 
 
 GARBLED_IN_A_ROW = 3  # health answers the line garbled, one after another, that stop a stream
@@ -239,8 +240,10 @@ def dynamixel(cal: Calibration) -> Bus:
             return Garbled(f"bad status packet ({reply.reason}) from DYNAMIXEL ID {i}")
         if reply.error & 0x7F:
             return f"DYNAMIXEL ID {i} reports {dxl.error_text(reply.error)}"
-        if len(reply.params) != span[1]:
-            return f"DYNAMIXEL ID {i} answered {len(reply.params)} bytes, expected {span[1]}"
+        if len(reply.params) != span[1]:  # most likely the late answer to a read the host gave up on (a
+            # feedback read's 4 bytes): no fault of the servo's until it repeats; a servo that always answers
+            # another length (another control table) stops the stream on its third
+            return Garbled(f"DYNAMIXEL ID {i} answered {len(reply.params)} bytes, expected {span[1]} (a late answer to an earlier read?)")
         hw = reply.params[0]
         if hw or reply.error & dxl.ALERT:
             return f"DYNAMIXEL ID {i} hardware error: {dxl.hardware_error_text(hw)}"
