@@ -159,3 +159,36 @@ def test_a_sharp_turn_and_a_contact_still_bound_the_reach():
     size = np.linalg.norm(c.max(0) - c.min(0))
     assert margins.reach(c, n_in, t).min() == pytest.approx(margins.reach(c, n_in).min(), rel=0.1)
     assert margins.reach(c, n_in, t).min() < 0.6 * 0.06 * size  # the neck's half-gap (lobes 6 % apart)
+
+
+@pytest.mark.parametrize("shape", ["trefoil3d", "ellipse"])
+def test_the_radial_floor_scales_forward_targets_where_the_tube_is_thin(shape):
+    """N-D: where the tube is thinner than ``radial_floor`` of the size, f1's radial targets count offsets
+    over that floor (here the band's cap, 0.5 % of the size, is half the 1 % floor everywhere: the base
+    margins the samples land on are halfway in); the samples and their velocity targets are unchanged.
+    2-D fits are left as they were."""
+    import jax
+
+    from cpgjax import demonstration, fit, shapes
+    from cpgjax.fit import pipeline, tube
+
+    cf = demonstration.extract_cycle(demonstration.validate(shapes.make_demo(shape, loops=3, noise=0.0, seed=0)), 100.0, shape)
+    key = jax.random.PRNGKey(3)
+    out = {}
+    for floor in (0.0, 0.01):
+        cfg = fit.default_config(band=0.005, radial_floor=floor)
+        pr = pipeline.prepare(cf.cycle, cfg, shape).problem
+        out[floor] = [np.asarray(a) for a in tube.sample(key, pr.tb, 512, cfg, pr.base_radius)]
+    (x0, p0, v0), (x1, p1, v1) = out[0.0], out[0.01]
+    np.testing.assert_array_equal(x0, x1)
+    np.testing.assert_array_equal(v0, v1)
+    radius = lambda p: np.linalg.norm(p[:, :2], axis=1)  # noqa: E731 - Hopf: the base margins are circles
+    r_cycle = np.sqrt(np.asarray(pr.tb.base_pts)[0, len(pr.tb.base_rho) // 2] @ np.asarray(pr.tb.base_pts)[0, len(pr.tb.base_rho) // 2])
+    off0, off1 = radius(p0) - r_cycle, radius(p1) - r_cycle
+    if x0.shape[1] == 2:
+        np.testing.assert_array_equal(p0, p1)
+    else:
+        moved = np.abs(off0) > 1e-3
+        assert moved.sum() > 200
+        np.testing.assert_allclose(off1[moved], 0.5 * off0[moved], rtol=1e-3, atol=1e-5)
+        np.testing.assert_allclose(p1[:, 2:], 0.5 * p0[:, 2:], rtol=1e-5, atol=1e-7)

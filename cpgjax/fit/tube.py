@@ -7,7 +7,17 @@ offset delta = N(phi) s (s scaled by the local half-width, u = s / width):
 - forward target (f1: S -> B): the base cycle at the same phase, moved
   radially to the matching base margin, rho = rho_base * u (the inner and outer
   margins in S land on the base margins rho = -/+ rho_base); for D > 2 the
-  other normal offsets land on B's extra contracting coordinates;
+  other normal offsets land on B's extra contracting coordinates. For D > 2,
+  where the tube is thinner than ``radial_floor`` of the size (a sharp turn,
+  strokes that double back), u counts offsets over that floor instead of the
+  half-width: B's margins thin with S's there, so f1's radial gain never
+  exceeds rho_base / (radial_floor x size) (a tube at the turn floor, 0.2 %,
+  asks 5 x that of 0.01). Off by default: on the hip-knee-ankle walk, whose
+  Z-shaped spike stalls the learned cycle (7.2 % nRMSE, Hausdorff 53 %, the
+  period 50 % off at seed 0), 0.01-0.02 took some fits to 0.4-0.8 % nRMSE
+  and the right period and left others stalled (a different key, or one
+  core instead of two, decides), so it does not make that fit reliable; in
+  2-D it moved the star's Hausdorff 0.61 -> 1.9 % and stays off there;
 - backward target (f2: stepped B point -> dq/dphase): the velocity of the
   *tube flow* phi' = 1, s' = -s / tau, i.e.
       c'(phi) (1 - delta.c''/|c'|^2) - delta / tau.
@@ -106,6 +116,8 @@ def sample(key, tb: Tables, n: int, cfg: FitConfig, base_radius: float):
     g = jnp.clip(1.0 - jnp.sum(delta * ddc, 1) / jnp.sum(dc * dc, 1), 0.25, 2.0)
     tau_phase = 2 * np.pi * cfg.tau
     v = dc * g[:, None] - delta / (tau_phase * jnp.maximum(1.0, umag)[:, None])
+    if d > 2 and cfg.radial_floor > 0:  # B's radial coordinates: offsets over max(half-width, the floor) (module docstring)
+        uvec = uvec * jnp.minimum(1.0, width / (cfg.radial_floor * tb.size))[:, None]
     rho = cfg.rho_base * uvec[:, 0]
     lv = tb.base_rho
     pos = jnp.clip((rho - lv[0]) / (lv[1] - lv[0]), 0.0, len(lv) - 1.000001)
