@@ -100,7 +100,7 @@ def fp32_peak_gflops():
     # /proc/cpuinfo: avx512f -> 16 fp32 lanes, "cpu MHz" as the clock; two FMA units per
     # core, 2 flops per FMA lane. (On the 2-core Xeon VM of issue 3 a register-only
     # AVX-512 FMA loop measures 133 GFLOP/s per core, this formula gives 134.)
-    return CORES * ghz * lanes * 2 * 2, f"{CORES} cores x {ghz:.2f} GHz x {lanes} lanes (avx512f) x 2 FMA units x 2"
+    return CORES * ghz * lanes * 2 * 2, f"{CORES} cores x {ghz:.2f} GHz x {lanes} lanes ({'avx512f' if lanes == 16 else 'avx2'}) x 2 FMA units x 2"
 
 
 PEAK, PEAK_HOW = fp32_peak_gflops()

@@ -2,7 +2,7 @@
 
 XLA:CPU runs each hidden layer as a library GEMM and then its bias and tanh as
 a separate elementwise pass over the whole tile; the kernel instead keeps a
-block of 48 starts in vector registers and L1 for the whole sweep and applies
+block of starts (48 with AVX-512, 16 with AVX2) in vector registers and L1 for the whole sweep and applies
 bias and tanh to each register block of a layer's output before storing it
 (one pass, no round trip through L2). Same step, same checkpoints, float32.
 

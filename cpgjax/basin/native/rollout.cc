@@ -19,7 +19,7 @@
 #include <thread>
 #include <vector>
 
-#if defined(__AVX512F__)
+#if defined(__AVX__)
 #include <immintrin.h>
 #endif
 
@@ -27,11 +27,39 @@
 
 namespace {
 
-constexpr int VL = 16;  // floats per vector (one AVX-512 register; two AVX2 ones elsewhere)
-// 3 x 8: 24 accumulators of the 32 vector registers. On the 2-core AVX-512 VM of issue 3 (width 64)
-// 3 x 8 ran 11-13 M steps/s; 2 x 8 10.6, 4 x 4 9.3, 4 x 8 (spills) 8.9, 1 x 16 7.0.
-constexpr int G = 3;   // vectors of starts per block
-constexpr int JB = 8;  // outputs per register block of a hidden layer (widths must be a multiple)
+// One vector is one hardware register: a vector wider than the registers splits into several and the
+// G x JB accumulators below no longer fit (on a 2-core AVX2 VM, 16-float vectors in 16 ymm registers
+// spilled and ran 3.9 x slower than XLA's own rollout). CPGJAX_VL / CPGJAX_G override (tuning only).
+#if defined(CPGJAX_VL)
+constexpr int VL = CPGJAX_VL;
+#elif defined(__AVX512F__)
+#define CPGJAX_ZMM 1     // the AVX-512 intrinsics below take one vf as one __m512
+constexpr int VL = 16;  // one zmm register (32 of them)
+#elif defined(__AVX__)
+#define CPGJAX_YMM 1     // ... and the AVX ones one vf as one __m256
+constexpr int VL = 8;   // one ymm register (16 of them)
+#else
+constexpr int VL = 4;   // one xmm / NEON register
+#endif
+// G x JB accumulators, plus G inputs and a broadcast, must fit the register file. On the 2-core AVX-512
+// VM of issue 3 (width 64) 3 x 8 ran 11-13 M steps/s; 2 x 8 10.6, 4 x 4 9.3, 4 x 8 (spills) 8.9, 1 x 16 7.0.
+#if defined(CPGJAX_G)
+constexpr int G = CPGJAX_G;
+#elif defined(__AVX512F__) || defined(__aarch64__)
+constexpr int G = 3;    // 24 accumulators of 32 registers
+#else
+constexpr int G = 3;    // x JB = 4 below: 12 accumulators + 3 inputs + 1 broadcast = 16 registers
+#endif
+// Outputs per register block of a hidden layer (widths must be a multiple of 8, so of JB). On the 2-core
+// AVX2 VM (heart at width 64, 9216 starts x 1000 Euler steps, 2 threads): G x JB = 3 x 4: 2.8 s; 2 x 8
+// (some spill): 3.3-3.6 s; 1 x 8: 3.8 s; 16-float vectors, 3 x 8 (as AVX-512): 14-31 s; XLA's rollout 4.5 s.
+#if defined(CPGJAX_JB)
+constexpr int JB = CPGJAX_JB;
+#elif defined(CPGJAX_ZMM) || defined(__aarch64__)
+constexpr int JB = 8;
+#else
+constexpr int JB = 4;
+#endif
 constexpr int BLOCK = VL * G;
 constexpr int MAX_D = 8;
 constexpr int MAX_W = 256;
@@ -40,25 +68,23 @@ constexpr int MAX_L = 8;
 typedef float vf __attribute__((vector_size(VL * 4)));
 typedef int32_t vi __attribute__((vector_size(VL * 4)));
 
-static inline vf splat(float x) {
-#if defined(__AVX512F__)
-  return (vf)_mm512_set1_ps(x);
-#else
-  return vf{x, x, x, x, x, x, x, x, x, x, x, x, x, x, x, x};
-#endif
-}
+static inline vf splat(float x) { return vf{} + x; }  // a broadcast at any VL
 
 static inline vf vmin(vf a, vf b) {
-#if defined(__AVX512F__)
+#if defined(CPGJAX_ZMM)
   return (vf)_mm512_min_ps((__m512)a, (__m512)b);
+#elif defined(CPGJAX_YMM)
+  return (vf)_mm256_min_ps((__m256)a, (__m256)b);
 #else
   return a < b ? a : b;
 #endif
 }
 
 static inline vf vmax(vf a, vf b) {
-#if defined(__AVX512F__)
+#if defined(CPGJAX_ZMM)
   return (vf)_mm512_max_ps((__m512)a, (__m512)b);
+#elif defined(CPGJAX_YMM)
+  return (vf)_mm256_max_ps((__m256)a, (__m256)b);
 #else
   return a > b ? a : b;
 #endif
@@ -66,8 +92,12 @@ static inline vf vmax(vf a, vf b) {
 
 // 1/q to ~1 ulp: the 14-bit hardware estimate and one Newton step (here q >= 1).
 static inline vf vrecip(vf q) {
-#if defined(__AVX512F__)
+#if defined(CPGJAX_ZMM)
   vf r = (vf)_mm512_rcp14_ps((__m512)q);
+  return r * (splat(2.0f) - q * r);
+#elif defined(CPGJAX_YMM)  // the 12-bit estimate, two Newton steps (a division takes ~5 x as long on AVX2)
+  vf r = (vf)_mm256_rcp_ps((__m256)q);
+  r = r * (splat(2.0f) - q * r);
   return r * (splat(2.0f) - q * r);
 #else
   return splat(1.0f) / q;
@@ -76,7 +106,7 @@ static inline vf vrecip(vf q) {
 
 // x with its magnitude clamped to at most c (c > 0): one vrangeps where AVX512DQ has it.
 static inline vf vclamp_abs(vf x, float c) {
-#if defined(__AVX512DQ__)
+#if defined(CPGJAX_ZMM) && defined(__AVX512DQ__)
   return (vf)_mm512_range_ps((__m512)x, _mm512_set1_ps(c), 0x2);  // min |.|, sign of x
 #else
   return vmax(vmin(x, splat(c)), splat(-c));
