@@ -27,7 +27,7 @@ MOCAP = (("walk2d", "humanoid3d_walk", (0, 1)), ("walk3d", "humanoid3d_walk", (0
 MOCAP_LOOPS = 5
 MOCAP_NOISE = 0.005
 QUICK = ("heart", "IShape0", "walk2d")
-QUICK_FALLBACK = ("heart", "star", "gait")
+QUICK_FALLBACK = ("heart", "star", "teardrop")
 
 
 class Demo(NamedTuple):
