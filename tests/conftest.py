@@ -49,9 +49,14 @@ def _enter(base: str, alone: bool) -> int:
         os.close(gate)  # closing the file releases its lock
 
 
+def _locks(run: str) -> str:
+    """The stem of a run's lock files (``.gate``, ``.room``)."""
+    return os.path.join(tempfile.gettempdir(), f"cpgjax-tests-{run}")
+
+
 def _base():
     run = os.environ.get("PYTEST_XDIST_TESTRUNUID")  # None in one process: nothing runs beside the test
-    return os.path.join(tempfile.gettempdir(), f"cpgjax-tests-{run}") if run else None
+    return _locks(run) if run else None
 
 
 @contextlib.contextmanager
@@ -87,6 +92,26 @@ def alone():
         os.close(fd)
         if held:
             _ROOM.append(_enter(base, False))
+
+
+_RUNS: set = set()  # the controller's record of its workers' run ids (their lock files' names)
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_configure_node(node):
+    """xdist, on the controller: note the run id each worker locks under."""
+    _RUNS.add(node.workerinput["testrunuid"])
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """On the controller, once every worker is down: the run's two lock files go (a worker cannot
+    remove them while another may still lock them)."""
+    if hasattr(session.config, "workerinput"):
+        return
+    for run in _RUNS:
+        for suffix in (".gate", ".room"):
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(_locks(run) + suffix)
 
 
 def pytest_collection_modifyitems(config, items):
