@@ -40,6 +40,17 @@ MAX_SEED = 2**32 - 1  # JAX's PRNGKey takes 32 bits here: larger seeds would wra
 MAX_CHECK_GRID = 1024  # the report's 2-D grid: 1 M starts, seconds on a CPU; `cpgjax basin` sweeps more
 
 
+def option_type(name: str, parse):
+    """argparse ``type=`` of a ``positive`` or ``whole`` parser for option ``name``: its one-line message, not
+    argparse's "invalid parse value" (argparse reports only an ArgumentTypeError's own words)."""
+    def typed(text):
+        try:
+            return parse(text)
+        except InputError as e:
+            raise argparse.ArgumentTypeError(str(e).removeprefix(f"{name} ")) from None
+    return typed
+
+
 def seed_arg(text: str) -> int:
     """argparse type: a whole number 0 .. 2**32 - 1 (so two different seeds never give the same fit)."""
     try:

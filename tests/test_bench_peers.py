@@ -223,6 +223,12 @@ def test_cli_refuses_bad_outputs_and_arguments(tmp_path, capsys):
     other.write_text("x")
     assert main(["bench", "peers", "--no-suite", str(demo), "--out", str(other)]) == 2
     assert "not a folder" in capsys.readouterr().err
+    for option, bad, says in (("--basin-grid", "1", "must be at least 2, got 1"), ("--basin-grid", "ten", "must be a whole number"),
+                              ("--rate", "-1", "must be a positive number, got '-1'")):
+        with pytest.raises(SystemExit) as e:
+            main(["bench", "peers", "--no-suite", str(demo), option, bad])
+        err = capsys.readouterr().err
+        assert e.value.code == 2 and f"argument {option}: {says}" in err and len(err.strip().splitlines()) == 1, err
     assert demo.exists() and np.load(demo).shape == (10, 2)  # the input is untouched
 
 
@@ -237,6 +243,7 @@ def test_quick_suite_end_to_end(tmp_path):
     res = json.loads((out / "results.json").read_text())
     names = [d["name"] for d in res["demos"]]
     assert len(names) == 3 and names[0] == "heart"
+    assert res["settings"]["basin_grid"] == 48 and res["settings"]["basin_starts"] == 1024  # --quick's smaller sweeps
     for d in res["demos"]:
         assert set(d["methods"]) >= {"cpgjax_hopf", "dmp_50", "dmp_100", "dmp_200", "afo_10", "afo_20"}
         for m in d["methods"].values():
@@ -261,9 +268,12 @@ def test_user_demo_alone(tmp_path):
     user = tmp_path / "my loop.csv"
     np.savetxt(user, shapes.make_demo("ellipse", loops=4, noise=0.005, seed=5), delimiter=",", header="a,b", comments="")
     out = tmp_path / "out"
-    assert main(["bench", "peers", "--no-suite", "--no-figures", "--no-progress", "--out", str(out), str(user)]) == 0
+    assert main(["bench", "peers", "--no-suite", "--no-figures", "--no-progress", "--basin-grid", "32", "--out", str(out),
+                 str(user)]) == 0
     res = json.loads((out / "results.json").read_text())
+    assert "--basin-grid 32" in res["command"]
     (d,) = res["demos"]
+    assert d["methods"]["cpgjax_hopf"]["extra"]["basin"]["starts"] == 32 * 32
     assert d["name"] == "my_loop" and d["source"] == "user" and d["rate"] == 100.0
     assert {"cpgjax_hopf", "cpgjax_vdp"} <= set(d["methods"]) and not (out / "figures").exists()
     assert d["methods"]["cpgjax_hopf"]["nrmse"] < 0.005

@@ -37,8 +37,8 @@ from cpgjax.bench import afo, metrics
 from cpgjax.bench import plots as bench_plots
 from cpgjax.bench import report as bench_report
 from cpgjax.bench.demos import Demo, data_dir, suite, user_demo  # noqa: F401  (the last three: re-exported)
-from cpgjax.bench.reproduce import (AFO_LABEL, AFO_SIZES, BASIN_GRID, BASIN_METHOD, BASIN_STARTS, DMP_BFS, Method,
-                                    Reproduction, methods, reproduce)
+from cpgjax.bench.reproduce import (AFO_LABEL, AFO_SIZES, BASIN_GRID, BASIN_METHOD, DMP_BFS, Method, Reproduction,
+                                    basin_starts, methods, reproduce)
 from cpgjax.cli_args import dump_json
 from cpgjax.errors import InputError
 
@@ -98,7 +98,7 @@ def _reference(demo: Demo, cf) -> dict:
     return ref
 
 
-def run_demo(demo: Demo, todo: list[Method], seed: int, bar=None) -> tuple[dict, dict]:
+def run_demo(demo: Demo, todo: list[Method], seed: int, bar=None, grid: int = BASIN_GRID) -> tuple[dict, dict]:
     """Every method on one demo: (the demo's JSON record, plot data per method)."""
     rec = {"name": demo.name, "source": demo.source, "note": demo.note, "rate": demo.rate,
            "samples": int(len(demo.x)), "dim": int(demo.x.shape[1]) if demo.x.ndim == 2 else None, "methods": {}}
@@ -123,7 +123,7 @@ def run_demo(demo: Demo, todo: list[Method], seed: int, bar=None) -> tuple[dict,
             bar.set_postfix_str(f"{demo.name}: {m.label}")
         t = time.perf_counter()
         try:
-            out, plot = evaluate(reproduce(demo, cf, m, seed), cf, norm, pert)
+            out, plot = evaluate(reproduce(demo, cf, m, seed, grid), cf, norm, pert)
             plots[m.key] = plot
         except KeyboardInterrupt:
             raise
@@ -213,8 +213,10 @@ def _figure(path: str, out: str, demo: Demo, plots: dict, ms: list[Method], rec:
 
 
 def run(demos: list[Demo], out: str, *, seed: int = 0, figures: bool = True, progress: bool = True,
-        notes: list[str] | None = None, command: str = "cpgjax bench peers", vdp: tuple = VDP_DEMOS) -> dict:
-    """Run every method on every demo; write report.md, results.json and the figures into ``out``."""
+        notes: list[str] | None = None, command: str = "cpgjax bench peers", vdp: tuple = VDP_DEMOS,
+        grid: int = BASIN_GRID) -> dict:
+    """Run every method on every demo; write report.md, results.json and the figures into ``out``. ``grid``: the
+    cpgjax basin sweeps' 2-D grid side (N-D: ``basin_starts(grid)`` starts)."""
     if not demos:
         raise InputError("no demos to run: give DEMO files, or drop --no-suite")
     demos = unique_names(demos)
@@ -222,11 +224,11 @@ def run(demos: list[Demo], out: str, *, seed: int = 0, figures: bool = True, pro
     work = plan(demos, vdp)
     t_start = time.perf_counter()
     results = {"command": command, "created": datetime.datetime.now().isoformat(timespec="seconds"),
-               "machine": machine(), "settings": settings(), "notes": list(notes or []), "demos": []}
+               "machine": machine(), "settings": settings(grid), "notes": list(notes or []), "demos": []}
     total = sum(len(ms) for _, ms in work)
     with tqdm(total=total, desc="bench peers", unit="run", file=sys.stderr, disable=not progress, dynamic_ncols=True) as bar:
         for demo, ms in work:
-            rec, plots = run_demo(demo, ms, seed, bar)
+            rec, plots = run_demo(demo, ms, seed, bar, grid)
             results["demos"].append(rec)
             if figures and plots:
                 _figure(paths["figures"][demo.name], out, demo, plots, ms, rec)
@@ -243,8 +245,8 @@ def write(paths: dict, results: dict) -> None:
     files.write_text(paths["report"], bench_report.render(results))
 
 
-def settings() -> dict:
+def settings(grid: int = BASIN_GRID) -> dict:
     return {"methods": {m.key: m.label for m in methods()}, "afo_label": AFO_LABEL, "afo_config": afo.AFOConfig()._asdict(),
             "dmp_bfs": list(DMP_BFS), "afo_sizes": list(AFO_SIZES), "vdp_demos": list(VDP_DEMOS), "magnitudes": list(MAGNITUDES), "horizon_periods": HORIZON,
-            "tol": TOL, "hold_periods": HOLD, "basin_grid": BASIN_GRID, "basin_starts": BASIN_STARTS,
+            "tol": TOL, "hold_periods": HOLD, "basin_grid": grid, "basin_starts": basin_starts(grid),
             "basin_method": BASIN_METHOD}

@@ -29,8 +29,8 @@ from cpgjax.bench.demos import Demo
 DMP_BFS = (50, 100, 200)
 AFO_SIZES = (10, 20)  # oscillators per joint (at most what the recording resolves)
 AFO_LABEL = "AFO pool (our reference implementation of Righetti & Ijspeert 2006)"
-BASIN_GRID = 96  # 2-D basin grid (`cpgjax basin` defaults to 256)
-BASIN_STARTS = 4096  # N-D basin starts (`cpgjax basin` defaults to 65536)
+BASIN_GRID = 96  # 2-D basin grid side (`cpgjax basin` defaults to 256); N-D: basin_starts(grid) quasi-random starts
+QUICK_BASIN_GRID = 48  # ``--quick``'s
 BASIN_METHOD = "rk4"  # `cpgjax basin --method rk4`: its default Euler step (T/200) settles off the RK4 cycle on sharp shapes
 RATE_STEPS = 4000  # steps of the timed rollouts
 
@@ -60,10 +60,16 @@ class Reproduction(NamedTuple):
     extra: dict
 
 
-def reproduce(demo: Demo, cf, method: Method, seed: int) -> Reproduction:
-    """``method`` run on ``demo`` (``cf``: the demo's cycle as cpgjax's extractor gives it)."""
+def basin_starts(grid: int) -> int:
+    """N-D basin starts for a 2-D grid side: (2 grid / 3)^2 (96 -> 4096, 48 -> 1024; `cpgjax basin`: 65536)."""
+    return max(1, round(2 * grid / 3)) ** 2
+
+
+def reproduce(demo: Demo, cf, method: Method, seed: int, grid: int = BASIN_GRID) -> Reproduction:
+    """``method`` run on ``demo`` (``cf``: the demo's cycle as cpgjax's extractor gives it); ``grid``: the
+    cpgjax basin sweep's size (``_basin``)."""
     if method.kind == "cpgjax":
-        return run_cpgjax(demo, cf, method.arg, seed)
+        return run_cpgjax(demo, cf, method.arg, seed, grid)
     if method.kind == "dmp":
         return run_dmp(demo, cf, method.arg)
     return run_afo(demo, cf, method.arg, seed)
@@ -106,7 +112,7 @@ def _timed_rate(run, steps: int, repeats: int = 5) -> float:
 
 # ---------------------------------------------------------------- cpgjax
 
-def run_cpgjax(demo: Demo, cf, base: str, seed: int) -> Reproduction:
+def run_cpgjax(demo: Demo, cf, base: str, seed: int, grid: int = BASIN_GRID) -> Reproduction:
     res = fit.fit(demo.x, demo.rate, config=fit.default_config(base=base), seed=seed, name=demo.name)
     model = res.model
     cycle = basin.reference_cycle(model)
@@ -124,7 +130,7 @@ def run_cpgjax(demo: Demo, cf, base: str, seed: int) -> Reproduction:
     same = bool(np.allclose(np.asarray(res.cycle_fit.cycle.coef), np.asarray(cf.cycle.coef), atol=1e-12)
                 if np.shape(res.cycle_fit.cycle.coef) == np.shape(cf.cycle.coef) else False)
     extra = {"same_reference": same, "fit_check": info.get("check"), "refined": bool(info.get("refine") and info["refine"].get("kept")),
-             "retrained": info.get("retries") is not None, "basin": _basin(model, seed)}
+             "retrained": info.get("retries") is not None, "basin": _basin(model, seed, grid)}
     return Reproduction(cycle, period, dt, float(res.seconds), rate, "RK4, dt = T/200", push, extra)
 
 
@@ -147,17 +153,17 @@ def _cpg_batch(steps: int):
     return _CPG_BATCH[steps]
 
 
-def _basin(model, seed: int) -> dict:
+def _basin(model, seed: int, grid: int = BASIN_GRID) -> dict:
     """``cpgjax basin --method rk4``'s sweep (5 periods, within 1 % of the size for the last half period), on
-    fewer starts. RK4 as the recovery measure and ``cpgjax check`` integrate: with the command's default Euler
+    fewer starts (a ``grid`` x ``grid`` grid in 2-D, ``basin_starts(grid)`` N-D). RK4 as the recovery measure and ``cpgjax check`` integrate: with the command's default Euler
     step (period / 200) the star and the superellipse settle on Euler's own discrete cycle, more than 1 % off
     the RK4 reference, and would read 5 % and 67 % converged instead of 95 % and 100 %."""
     if model.dim == 2:
-        starts = basin.grid_starts(model, BASIN_GRID)
-        kind = f"{BASIN_GRID}x{BASIN_GRID} grid over the box grown 50 %"
+        starts = basin.grid_starts(model, grid)
+        kind = f"{grid}x{grid} grid over the box grown 50 %"
     else:
-        starts = basin.box_starts(model, BASIN_STARTS, key=seed)
-        kind = f"{BASIN_STARTS} quasi-random starts in the box grown 50 %"
+        starts = basin.box_starts(model, basin_starts(grid), key=seed)
+        kind = f"{basin_starts(grid)} quasi-random starts in the box grown 50 %"
     res = basin.sweep(model, starts, method=BASIN_METHOD, progress=False)
     s = basin.summary(res, model, basin.in_band(model, starts))
     return {"starts": s["starts"], "kind": kind, "method": BASIN_METHOD, "converged_fraction": s["converged_fraction"],
