@@ -114,11 +114,24 @@ def pytest_sessionfinish(session, exitstatus):
                 os.unlink(_locks(run) + suffix)
 
 
+def _order(item) -> int:
+    """Where a test runs in the suite: ``realtime`` tests, then the ``rig`` group's, then the fast lane's,
+    then the slow ones (otherwise in collection order)."""
+    if item.get_closest_marker("realtime") is not None:
+        return 0
+    group = item.get_closest_marker("xdist_group")
+    if group is not None and group.args[:1] == ("rig",):
+        return 1
+    return 3 if item.get_closest_marker("slow") is not None else 2
+
+
 def pytest_collection_modifyitems(config, items):
-    """The ``realtime`` tests first (otherwise in collection order): at the start they meet only each
-    other and short tests, not a long fit or the rig demo's 200 s setup that one of them would wait out
-    while the other worker idles. Every worker sorts alike, so xdist's collections still agree."""
-    items.sort(key=lambda item: item.get_closest_marker("realtime") is None)
+    """Tests that wait for the other worker to be idle come first, where it runs short tests: a ``realtime``
+    test waits out the running test, and the rig group's wall-clock parts (``alone``) do too, while the
+    other worker idles; after a long fit or the rig demo's 200 s setup that wait was minutes. The rig
+    group starts early and meets the fast lane's tests, the slow ones come last. Every worker sorts
+    alike, so xdist's collections still agree."""
+    items.sort(key=_order)
 
 
 @pytest.hookimpl(hookwrapper=True)

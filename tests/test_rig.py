@@ -186,6 +186,7 @@ def test_the_rig_refuses_to_overwrite_a_file_it_did_not_write(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("rig")  # its 1x stream runs alone (below): early, beside short tests (conftest._order)
 def test_cpgjax_stream_over_the_rig_moves_the_puppet(tmp_path):
     from cpgjax import fit, save, shapes  # a fit only for the slow lane
 
