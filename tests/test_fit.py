@@ -70,6 +70,35 @@ def test_displaced_starts_sit_on_the_normals():
     assert np.std(x[:, 2]) > 0.01  # both normal directions are used, not only the in-plane one
 
 
+def test_b_phase_is_the_arc_length_phase_in_n_d_and_the_time_phase_in_2_d():
+    """For D > 2 f1's targets sit on the base cycle at the arc-length phase: a circle run 3 x faster over
+    the first half of the period gives that half 3/4 of B's angle; in 2-D, or with arc_phase 0, B's phase
+    is the demo's time phase."""
+    from cpgjax import margins, oscillators
+    from cpgjax.fit.tube import base_phase
+
+    m = 512
+    phi = 2 * np.pi * np.arange(m) / m
+    s = np.where(phi < np.pi, 1.5 * phi, 1.5 * np.pi + 0.5 * (phi - np.pi))  # the circle's angle: fast, then slow
+    pts = np.stack([np.cos(s), np.sin(s), np.full(m, 0.2)], 1)
+    dc = np.gradient(pts, phi, axis=0)
+    ones = np.ones(m)
+    band = margins.Band(phi, pts, dc, np.zeros_like(pts), np.zeros((m, 3, 2)), ones, ones, ones, ones, np.zeros((m, 1, 2)))
+    theta = base_phase(band, 1.0)
+    assert np.all(np.diff(theta) > 0) and theta[0] == phi[0] and 2 * np.pi - 0.02 < theta[-1] < 2 * np.pi
+    assert abs(theta[m // 2] - 1.5 * np.pi) < 0.02  # the fast half: 3/4 of the length (1/2 of the time)
+    np.testing.assert_array_equal(base_phase(band, 0.0), phi)
+    np.testing.assert_array_equal(base_phase(band._replace(c=pts[:, :2], dc=dc[:, :2]), 1.0), phi)  # 2-D
+    # The tables' on-cycle forward targets (u = 0) are the base cycle at theta.
+    circle = np.zeros((3, 3))
+    circle[1, 0], circle[2, 1] = 1.0, 1.0
+    osc = oscillators.get("hopf")
+    b3 = margins.build(circle, n=256)
+    tb = fit.build_tables(b3, osc, osc.init(), fit.default_config())
+    want = oscillators.margin(osc, osc.init(), base_phase(b3, 1.0), 0.0)
+    np.testing.assert_allclose(np.asarray(tb.base_pts)[:, len(np.asarray(tb.base_rho)) // 2], want, atol=1e-5)
+
+
 @pytest.mark.slow
 def test_closed_loop_refinement_recovers_displaced_starts():
     """Drums3 (6-D) with the tube as narrow in every normal direction as in its worst one

@@ -19,6 +19,8 @@ refines only where every training misses; the pins stayed bit for bit the same, 
 (only the refined case now says retries 0, so that it refines without training again).
 Session 17 added polish (cpgjax.fit.polish) to the record: three config keys and "polish": null
 (none of the three trains on: two are refined, one has no check); the maps stayed bit for bit.
+Session 21 added ``arc_phase`` (B's arc-length phase, for D > 2 only) to the record's config, in every
+set: the pinned fits are 2-D, so their maps, losses and rollouts are unchanged (checked bit for bit here).
 
 Bit for bit holds on one kind of machine only: XLA compiles for the host's vector units, so the
 float32 rounding of the same program differs between CPUs with and without AVX-512 (seen

@@ -23,6 +23,7 @@ class FitConfig(NamedTuple):
     n_phase: int = 512  # band table resolution
     base_steps_per_period: int = 200  # dt_base = base period / this
     forward_weight: float = 30.0  # forward-map loss weight: a faithful f1 keeps f2 simple
+    arc_phase: float = 1.0  # D > 2: f1 maps phase phi to B's phase theta(phi), d theta / d phi ~ |c'(phi)|^this (1: arc length; cpgjax.fit.tube); 0 and 2-D: time-uniform
     aniso: bool = True  # N-D: a sample's tube half-width follows the reach along its own normal direction (False: the worst direction's)
     # Closed-loop refinement, run only when a displaced-start check fails after the open-loop fit.
     refine_steps: int = 450  # Adam steps through rollouts; 0 turns refinement (and its check) off

@@ -4,7 +4,7 @@ The training data is drawn afresh every step from the band table
 (``cpgjax.margins``), in normalised coordinates, at phase phi and normal
 offset delta = N(phi) s (s scaled by the local half-width, u = s / width):
 
-- forward target (f1: S -> B): the base cycle at the same phase, moved
+- forward target (f1: S -> B): the base cycle at B's phase theta(phi), moved
   radially to the matching base margin, rho = rho_base * u (the inner and outer
   margins in S land on the base margins rho = -/+ rho_base); for D > 2 the
   other normal offsets land on B's extra contracting coordinates. For D > 2,
@@ -17,7 +17,18 @@ offset delta = N(phi) s (s scaled by the local half-width, u = s / width):
   period 50 % off at seed 0), 0.01-0.02 took some fits to 0.4-0.8 % nRMSE
   and the right period and left others stalled (a different key, or one
   core instead of two, decides), so it does not make that fit reliable; in
-  2-D it moved the star's Hausdorff 0.61 -> 1.9 % and stays off there;
+  2-D it moved the star's Hausdorff 0.61 -> 1.9 % and stays off there
+  (all measured with the time-uniform phase, before the arc-length phase below);
+- B's phase theta(phi) (``base_phase``): in 2-D the demo's time-uniform phase, theta = phi; for
+  D > 2 the arc-length phase, d theta / d phi ~ |c'(phi)| (``arc_phase`` = 1): f1's gain along the
+  cycle is the same everywhere, not 1 / |c'|, so a slow part (a fold of strokes, a pause) takes
+  B's angle in proportion to its length, not its duration. The CPG's time is unchanged: f2's
+  targets below are the demo's velocities, and the period is theirs. On the hip-knee-ankle walk,
+  whose Z-shaped spike is slow (0.07-0.35 of the size per radian against 1.26 at the fastest) and
+  whose three strokes there are 1.5-2 % apart, the time phase asked f1 to turn 0.3-0.6 rad across
+  those gaps and the CPG stalled at seed 0 (7.2 % nRMSE, period 50 % off); the arc-length phase
+  fits it at 0.60 % / Hausdorff 1.6 %, period exact. In 2-D the time phase stays: every 2-D case
+  met its targets with it, and two (heart_cusps, walk2d) trained again with the arc-length phase;
 - backward target (f2: stepped B point -> dq/dphase): the velocity of the
   *tube flow* phi' = 1, s' = -s / tau, i.e.
       c'(phi) (1 - delta.c''/|c'|^2) - delta / tau.
@@ -67,10 +78,21 @@ class Tables(NamedTuple):
     obstacles: jax.Array  # [M, K, D-1] bisector planes of the directional reach (margins.directional_obstacles)
 
 
+def base_phase(band: margins.Band, power: float) -> np.ndarray:
+    """B's phase at each table phase: theta(phi) = phi_0 + 2 pi int_0^phi w / int w, w = |c'|^power
+    (power 1: the arc-length phase); 2-D, or power 0: theta = phi (module docstring)."""
+    if power == 0 or band.c.shape[1] == 2:
+        return band.phase
+    w = np.linalg.norm(band.dc, axis=1) ** power
+    cum = np.concatenate([[0.0], np.cumsum(0.5 * (w[1:] + w[:-1]))])
+    return band.phase[0] + 2 * np.pi * cum / (cum[-1] + 0.5 * (w[0] + w[-1]))
+
+
 def build_tables(band: margins.Band, osc, base_params, cfg: FitConfig) -> Tables:
     rho_max = cfg.rho_base * cfg.outside
     levels = np.linspace(-rho_max, rho_max, 15)
-    pts = np.stack([oscillators.margin(osc, base_params, band.phase, r) for r in levels], axis=1)
+    theta = base_phase(band, cfg.arc_phase)
+    pts = np.stack([oscillators.margin(osc, base_params, theta, r) for r in levels], axis=1)
     u_in = np.clip(0.9 * band.reach_in / band.inner, 1.0, cfg.outside)
     u_out = np.clip(0.9 * band.reach_out / band.outer, 1.0, cfg.outside)
     f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
