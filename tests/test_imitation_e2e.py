@@ -1,5 +1,9 @@
 """The whole imitation pipeline, shrunken: a 320x240 camera, short videos,
-tiny babbling and a small CPG. Everything the real run writes is checked."""
+tiny babbling and a small CPG. Everything the real run writes is checked.
+
+The imitator is filmed for the pipeline's default 4.5 loops: from 3 or 3.5 loops and its start-up,
+the cycle extraction of the tracked video found one loop at best, and none for a CPG whose filmed
+start landed a little differently (seen when the 4-D fit changed B's phase, and at 3.5 loops in 2-D)."""
 import json
 import os
 
@@ -42,7 +46,7 @@ def test_shrunken_pipeline_end_to_end(tmp_path):
     cfg = pl.default_config(
         puppet=xml, colour_samples=5, progress=False,
         babble=bab.BabbleConfig(batch=4, trials=300), inverse_candidates=1, inverse_steps=1000, inverse_width=16,
-        motor_loops=4, fit_width=16, fit_steps=600, imitator_loops=3.0, basin_starts=2, basin_loops=2.0,
+        motor_loops=4, fit_width=16, fit_steps=600, imitator_loops=4.5, basin_starts=2, basin_loops=2.0,
     )
     mcfg = mt.default_config(period=3.0, loops=3.5, lead_in=3.0, margin=4.0, max_size=40.0, probe=6)
     out = tmp_path / "out"
@@ -55,7 +59,7 @@ def test_shrunken_pipeline_end_to_end(tmp_path):
     n_i, shape_i = _frames(str(out / "imitator.mp4"))
     n_s, shape_s = _frames(str(out / "side_by_side.mp4"))
     assert shape_m == shape_i == (240, 320, 3) and shape_s == (240, 640, 3)
-    assert n_m == round(3.5 * 3.0 * 20) and n_i >= 2.9 * 3.0 * 20 and n_s == min(n_m, n_i)
+    assert n_m == round(3.5 * 3.0 * 20) and n_i >= 4.4 * 3.0 * 20 and n_s == min(n_m, n_i)
     assert cv2.imread(str(out / "fig8.png")) is not None and cv2.imread(str(out / "babbling.png")) is not None
 
     rep = json.loads((out / "report.json").read_text())
@@ -82,7 +86,7 @@ def test_shrunken_both_limbs_end_to_end(tmp_path):
     cfg = pl.default_config(
         puppet=xml, limbs="both", colour_samples=5, progress=False,
         babble=bab.BabbleConfig(batch=4, trials=300), inverse_candidates=1, inverse_steps=1000, inverse_width=16,
-        motor_loops=4, fit_width=16, fit_steps=600, imitator_loops=3.0, basin_starts=2, basin_loops=2.0,
+        motor_loops=4, fit_width=16, fit_steps=600, imitator_loops=4.5, basin_starts=2, basin_loops=2.0,
     )
     mcfg = mt.default_config(period=3.0, loops=3.5, lead_in=3.0, margin=4.0, max_size=40.0, probe=6)
     out = tmp_path / "out"
@@ -94,7 +98,7 @@ def test_shrunken_both_limbs_end_to_end(tmp_path):
     assert not [p for p in os.listdir(out) if p.startswith(".cpgjax-")]
     n_m, shape_m = _frames(str(out / "mentor.mp4"))
     n_i, shape_i = _frames(str(out / "imitator.mp4"))
-    assert shape_m == shape_i == (240, 320, 3) and n_m == round(3.5 * 3.0 * 20) and n_i >= 2.9 * 3.0 * 20
+    assert shape_m == shape_i == (240, 320, 3) and n_m == round(3.5 * 3.0 * 20) and n_i >= 4.4 * 3.0 * 20
     fig = cv2.imread(str(out / "fig8.png"))
     bab_png = cv2.imread(str(out / "babbling.png"))
     assert fig is not None and fig.shape[1] > fig.shape[0] * 2  # five panels in the bottom row
