@@ -130,7 +130,8 @@ def pytest_collection_modifyitems(config, items):
     test waits out the running test, and the rig group's wall-clock parts (``alone``) do too, while the
     other worker idles; after a long fit or the rig demo's 200 s setup that wait was minutes. The rig
     group starts early and meets the fast lane's tests, the slow ones come last. Every worker sorts
-    alike, so xdist's collections still agree."""
+    alike, so xdist's collections still agree; pyproject's --no-loadscope-reorder keeps this order (xdist
+    would run the biggest xdist_group first)."""
     items.sort(key=_order)
 
 
