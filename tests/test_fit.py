@@ -102,12 +102,13 @@ def test_b_phase_is_the_arc_length_phase_in_n_d_and_the_time_phase_in_2_d():
 @pytest.mark.slow
 def test_closed_loop_refinement_recovers_displaced_starts():
     """Drums3 (6-D) with the tube as narrow in every normal direction as in its worst one
-    (aniso=False), with no retry (a retry comes first by default): the open-loop fit leaves
-    displaced starts escaping; refinement brings all back."""
+    (aniso=False), B's time phase (arc_phase=0) and no retry (a retry comes first by default):
+    the open-loop fit leaves displaced starts escaping; refinement brings all back. (With the
+    default arc-length phase this case passes open-loop, so it would not reach refinement.)"""
     from tests.conftest import iflow_demo
 
     demo = iflow_demo("Drums", 3)
-    res = fit.fit(demo, 100.0, name="Drums3", config=fit.default_config(aniso=False, retries=0))
+    res = fit.fit(demo, 100.0, name="Drums3", config=fit.default_config(aniso=False, retries=0, arc_phase=0.0))
     import threading
 
     # The compile-ahead thread is done when fit returns: a process exiting under it would abort.
@@ -128,18 +129,19 @@ def test_closed_loop_refinement_recovers_displaced_starts():
     assert rep["recovery"]["median"] <= 0.10, rep["recovery"]
     assert rep["orbital_nrmse"] <= 0.005 and rep["hausdorff"] <= 0.02, rep
     assert rep["period_error"] <= 0.01, rep["period_error"]
-    off = fit.fit(demo, 100.0, name="Drums3", config=fit.default_config(aniso=False, refine_steps=0)).model
+    off = fit.fit(demo, 100.0, name="Drums3", config=fit.default_config(aniso=False, refine_steps=0, arc_phase=0.0)).model
     assert off.meta["info"]["refine"] is None
 
 
 @pytest.mark.slow
 def test_a_fit_that_cuts_a_tight_bend_is_mended():
-    """Drums4 at seed 3: the open-loop fit cuts the demo's tightest bend (Hausdorff ~5-8 % of the
-    size, 98.5 % of displaced starts recovering). The fit's check sees it and trains again and,
-    where that is not enough, refines towards the demo cycle; what it keeps passes the full report."""
+    """Drums4 at seed 3 with B's time phase (arc_phase=0): the open-loop fit cuts the demo's
+    tightest bend (Hausdorff ~5-8 % of the size, 98.5 % of displaced starts recovering). The fit's
+    check sees it and trains again and, where that is not enough, refines towards the demo cycle;
+    what it keeps passes the full report. (The default arc-length phase fits it at once.)"""
     from tests.conftest import iflow_demo
 
-    res = fit.fit(iflow_demo("Drums", 4), 100.0, name="Drums4", seed=3)
+    res = fit.fit(iflow_demo("Drums", 4), 100.0, name="Drums4", seed=3, config=fit.default_config(arc_phase=0.0))
     info = res.model.meta["info"]
     assert info["retries"] is not None and not fit.CheckRecord(**info["retries"]["fits"][0]["check"]).passes()
     assert fit.CheckRecord(**info["check"]).passes() and fit.check_warning(info, "d") is None
