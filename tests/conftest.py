@@ -4,6 +4,7 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import os
+import shutil
 import tempfile
 
 # One BLAS thread per test worker: `pytest -n 2` on 2 cores already fills them, and oversubscribed
@@ -104,14 +105,15 @@ def pytest_configure_node(node):
 
 
 def pytest_sessionfinish(session, exitstatus):
-    """On the controller, once every worker is down: the run's two lock files go (a worker cannot
-    remove them while another may still lock them)."""
+    """On the controller, once every worker is down: the run's two lock files and its shared fits go
+    (a worker cannot remove them while another may still lock them)."""
     if hasattr(session.config, "workerinput"):
         return
     for run in _RUNS:
         for suffix in (".gate", ".room"):
             with contextlib.suppress(FileNotFoundError):
                 os.unlink(_locks(run) + suffix)
+        shutil.rmtree(_locks(run) + "-fits", ignore_errors=True)  # shared_fit's files
 
 
 def _order(item) -> int:
@@ -172,3 +174,27 @@ def iflow_demo(name: str, index: int = 0) -> np.ndarray:
     if not os.path.exists(path):
         pytest.skip(f"iflow data not found at {IFLOW}")
     return np.load(path)[index]
+
+
+# ---------------------------------------------------------------- fits shared between workers
+
+def shared_fit(key: str, make, save, load):
+    """``make()`` once per test run, whichever worker asks first: the others wait on its lock and
+    ``load`` what it ``save``d under the run's temp folder (the controller removes it at the end).
+    Without xdist, ``make()`` runs here. For fits several modules' tests and experiments repeat."""
+    base = _base()
+    if base is None:
+        return make()
+    folder = base + "-fits"
+    os.makedirs(folder, exist_ok=True)
+    path = os.path.join(folder, key)
+    fd = _lock(path + ".lock", fcntl.LOCK_EX)
+    try:
+        if os.path.exists(path + ".done"):
+            return load(path)
+        out = make()
+        save(path, out)
+        open(path + ".done", "w").close()
+        return out
+    finally:
+        os.close(fd)

@@ -10,6 +10,15 @@ from cpgjax.basin import backends, engine, fused, kernels
 from cpgjax.basin.testing import circle_model
 
 
+@pytest.fixture(autouse=True)
+def _float32_products():
+    """The reference's products in full float32: on a GPU, XLA's default runs float32 matmuls as
+    TF32 (10-bit mantissas), 5e-4 off after 60 steps on an H200, 250x these tests' rounding-level
+    bounds (measured 2026-12-24; with "highest" all of this file passed there). The CPU is unchanged."""
+    with jax.default_matmul_precision("highest"):
+        yield
+
+
 def _agree(a, b, phase_of=None):
     """``phase_of``: the starts whose final phases to compare (default all); far from the cycle
     the nearest point can jump between two arcs at rounding-level moves of the state."""

@@ -6,6 +6,7 @@ Horizons and tolerances as in test_network.py (from build.py's defaults): phase 
 ln(180 / 5) T / 2 pi = 0.57 T of the bias and as much again of the lag behind it, under the 2-period target;
 the filters settle to 2 % in 0.42 T; steps are bounded by the steady cycle's largest (measure.steady_step).
 """
+import hashlib
 import importlib.util
 import json
 import os
@@ -13,9 +14,12 @@ import os
 import numpy as np
 import pytest
 
-from cpgjax import fit, shapes
+from cpgjax import cycle as cyc
+from cpgjax import demonstration, fit, shapes
+from cpgjax import model as model_io
 from cpgjax import network
 from cpgjax.network import gaits, legs as leg_data, measure, scenarios
+from tests.conftest import shared_fit
 
 pytestmark = pytest.mark.slow
 # The Laikago clip is read from ../shared/data/mocap beside the repo; where it is absent these tests skip.
@@ -25,6 +29,40 @@ needs_laikago = pytest.mark.skipif(not os.path.isfile(leg_data.DEFAULT_PATH),
 ROOT = os.path.join(os.path.dirname(__file__), "..")
 STEP_TOL = 1e-4
 SPP = 200  # steps per period
+
+
+def _save_legs(path, fits):
+    for i, f in enumerate(fits):
+        model_io.save(f"{path}-{i}.npz", f.model)
+        cf = f.cycle_fit
+        np.savez(f"{path}-{i}-demo.npz", demo=f.demo, coef=cf.cycle.coef, period=cf.cycle.period, loops=cf.loops,
+                 transient_s=cf.transient_s, noise=cf.noise, harmonics=cf.harmonics)
+
+
+def _load_legs(path):
+    out = []
+    for i in range(len(gaits.LEGS)):
+        z = np.load(f"{path}-{i}-demo.npz")
+        cf = demonstration.CycleFit(cyc.Cycle(z["coef"], float(z["period"])), int(z["loops"]), float(z["transient_s"]),
+                                    float(z["noise"]), int(z["harmonics"]))
+        out.append(leg_data.LegFit(model_io.load(f"{path}-{i}.npz"), z["demo"], cf))
+    return out
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _legs_fitted_once():
+    """The module's fixture and both experiments fit the same four legs (57 s on 2 cores): the first
+    to ask fits them, every other test of the run, on either worker, loads that fit (conftest.shared_fit).
+    The fit itself is tested here too: the first test to ask runs it."""
+    fit_legs = leg_data.fit_legs
+
+    def shared(clip, config=None, seed=0, loops=4, noise=0.005):
+        key = "legs-" + hashlib.sha1(repr((clip.tobytes(), config, seed, loops, noise)).encode()).hexdigest()[:16]
+        return shared_fit(key, lambda: fit_legs(clip, config, seed, loops, noise), _save_legs, _load_legs)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(leg_data, "fit_legs", shared)
+        yield
 
 
 @pytest.fixture(scope="module")
