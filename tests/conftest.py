@@ -1,4 +1,4 @@
-"""Shared fixtures. Fitted models are built once per session (fits take seconds)."""
+"""Shared fixtures. Fitted models are built once per test run (fits take seconds): see shared_fit."""
 from __future__ import annotations
 
 import contextlib
@@ -25,7 +25,7 @@ def pytest_configure(config):
 
     cache = os.path.join(str(config.rootpath), ".pytest_cache", "jax-compilation")
     jax.config.update("jax_compilation_cache_dir", os.environ.get("CPGJAX_TEST_JAX_CACHE", cache))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
 
 
 # ---------------------------------------------------------------- wall-clock tests run alone
@@ -152,7 +152,7 @@ def fitted_model_2d():
     from cpgjax import fit, shapes
 
     demo = shapes.make_demo("heart", seed=1)
-    return fit.fit(demo, 100.0).model
+    return shared_fit("fitted_model_2d.npz", lambda: fit.fit(demo, 100.0).model, _save_model, _load_model)
 
 
 @pytest.fixture(scope="session")
@@ -166,7 +166,20 @@ def small_model_2d():
     from cpgjax import fit, shapes
 
     demo = shapes.make_demo("ellipse", loops=4, noise=0.005, seed=3)
-    return fit.fit(demo, 100.0, config=fit.default_config(width=16, steps=600, polish_above=0.0)).model
+    cfg = fit.default_config(width=16, steps=600, polish_above=0.0)
+    return shared_fit("small_model_2d.npz", lambda: fit.fit(demo, 100.0, config=cfg).model, _save_model, _load_model)
+
+
+def _save_model(path, m):
+    from cpgjax import model
+
+    model.save(path, m)
+
+
+def _load_model(path):
+    from cpgjax import model
+
+    return model.load(path)
 
 
 def iflow_demo(name: str, index: int = 0) -> np.ndarray:
@@ -179,9 +192,10 @@ def iflow_demo(name: str, index: int = 0) -> np.ndarray:
 # ---------------------------------------------------------------- fits shared between workers
 
 def shared_fit(key: str, make, save, load):
-    """``make()`` once per test run, whichever worker asks first: the others wait on its lock and
-    ``load`` what it ``save``d under the run's temp folder (the controller removes it at the end).
-    Without xdist, ``make()`` runs here. For fits several modules' tests and experiments repeat."""
+    """``make()`` once per test run, whichever worker asks first; every worker, that one too, then
+    ``load``s what it ``save``d under the run's temp folder (the controller removes it at the end), so
+    each sees the same saved files. Without xdist, ``make()`` runs here. For fits that several tests,
+    modules and experiments repeat."""
     base = _base()
     if base is None:
         return make()
@@ -190,11 +204,9 @@ def shared_fit(key: str, make, save, load):
     path = os.path.join(folder, key)
     fd = _lock(path + ".lock", fcntl.LOCK_EX)
     try:
-        if os.path.exists(path + ".done"):
-            return load(path)
-        out = make()
-        save(path, out)
-        open(path + ".done", "w").close()
-        return out
+        if not os.path.exists(path + ".done"):
+            save(path, make())
+            open(path + ".done", "w").close()
+        return load(path)  # on every worker alike, the one that fitted too
     finally:
         os.close(fd)

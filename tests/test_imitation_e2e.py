@@ -40,7 +40,12 @@ def _frames(path):
     return n, shape
 
 
+E2E = pytest.mark.xdist_group("e2e")  # one worker runs both: the second reuses the first's compiled babbling, fit and filming
+# programs (persistent cache); side by side on the two workers, each compiled them all (93 and 175 s in one run).
+
+
 @pytest.mark.slow
+@E2E
 def test_shrunken_pipeline_end_to_end(tmp_path):
     xml = _small_puppet(tmp_path)
     cfg = pl.default_config(
@@ -79,6 +84,7 @@ def test_shrunken_pipeline_end_to_end(tmp_path):
 
 
 @pytest.mark.slow
+@E2E
 def test_shrunken_both_limbs_end_to_end(tmp_path):
     """``--limbs both``: both palms marked and tracked, each arm babbles on
     its own, one 4-D CPG plays all four servos."""

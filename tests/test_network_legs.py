@@ -147,7 +147,8 @@ def test_a_held_leg_resumes_within_a_fifth_of_a_period(legs, walking):
 
 def test_units_of_any_dimension(legs):
     demo = shapes.make_demo("trefoil3d", loops=4, noise=0.005, period=1.0, seed=2)
-    knot = fit.fit(demo, 100.0, config=fit.default_config(width=32, steps=1000)).model  # 16/300 misses the knot
+    # 16/300 misses the knot; no displaced-start check (nor its retry and refinement): the coupling is tested here
+    knot = fit.fit(demo, 100.0, config=fit.default_config(width=32, steps=1000, refine_steps=0)).model
     net = network.couple([legs.models[0], knot], "antiphase", names=("fr", "knot"))
     assert net.dims == (2, 3)
     T = net.period
@@ -190,7 +191,7 @@ def test_entrainment_experiment_quick(tmp_path):
 def test_a_van_der_pol_unit_has_a_time_uniform_phase_and_locks():
     """Van der Pol's plane angle is not time-uniform (and turns clockwise): the table makes the phase so."""
     demo = shapes.make_demo("bean", loops=4, noise=0.005, seed=1)
-    m = fit.fit(demo, 100.0, config=fit.default_config(base="vanderpol", width=16, steps=300)).model
+    m = fit.fit(demo, 100.0, config=fit.default_config(base="vanderpol", width=16, steps=300, refine_steps=0)).model
     net = network.couple([m, m], "antiphase")
     u = net.params.units[0]
     assert float(u.turn) == -1.0 and u.angle.shape[0] > 0
