@@ -16,7 +16,7 @@ class FitConfig(NamedTuple):
     band: float = 0.12  # largest margin half-width, fraction of the cycle size
     alpha: float = 0.45  # largest margin half-width, fraction of the local reach
     round_radius: float = RADIUS  # strokes that double back closer than 2 x this (fraction of the size) are spread to it; 0: off
-    turn_floor: float = 0.002  # smallest margin half-width at a sharp turn (fraction of the size); 0: such a turn is refused
+    turn_floor: float = 0.002  # smallest margin half-width at a sharp turn (fraction of the size; the band table's, not N-D aniso samples': cpgjax.fit.tube); 0: such a turn is refused
     radial_floor: float = 0.0  # D > 2: f1 maps offsets over max(half-width, this x size) to B's margins (cpgjax.fit.tube); 0: off
     rho_base: float = 0.3  # base margins at (1 -/+ rho_base) x the base cycle
     outside: float = 2.5  # training zone beyond the margins, in half-widths

@@ -39,7 +39,11 @@ offset delta = N(phi) s (s scaled by the local half-width, u = s / width):
   For D > 2 the tube is as wide as each normal direction allows: a sample's
   half-width is alpha x the reach along its own normal direction (capped at
   ``band``), not the worst direction's, so a tight bend or a near pass of
-  another part of the cycle narrows the tube only on that side.
+  another part of the cycle narrows the tube only on that side. That half-width
+  is not floored at ``turn_floor`` as the band table is: floored, the
+  hip-knee-ankle walk's spike (strokes 1.5-2 % apart, a 0.28 % radius at its
+  tip) fitted at 0.86 % nRMSE, Hausdorff 12 %, 94 % of displaced starts back
+  (73 s), against 0.60 % / 1.6 % / 100 % (47 s) unfloored, at seed 0.
 """
 from __future__ import annotations
 
