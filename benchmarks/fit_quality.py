@@ -1,7 +1,7 @@
 """`cpgjax fit` wall time (a fresh process, compile included) and the limit-cycle
 report on synthetic noisy demos and the real iflow demos. Prints a Markdown table.
 
-    python benchmarks/fit_quality.py [--quick] [--json out.json]
+    python benchmarks/fit_quality.py [--quick | --corners] [--cases a,b] [--json out.json]
 """
 import argparse
 import json
@@ -72,20 +72,29 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="two synthetic cases only")
     ap.add_argument("--corners", action="store_true", help="only issue 17's cases: corner shapes and mocap loops")
+    ap.add_argument("--cases", help="comma-separated case names: only these (e.g. laikago8d,walk3d,Drums3)")
     ap.add_argument("--json")
     a = ap.parse_args()
+    only = set(a.cases.split(",")) if a.cases else None
+    wanted = lambda name: only is None or name in only  # noqa: E731
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for name, demo, rate in corner_cases() if not a.quick else []:
+            if not wanted(name):
+                continue
             rows.append(run_case(name, demo, "hopf", tmp, rate))
             print(rows[-1], file=sys.stderr)
         for k, (shape, base) in enumerate([] if a.corners else SYNTHETIC[:2] if a.quick else SYNTHETIC):
+            if not wanted(shape):
+                continue
             rows.append(run_case(f"{shape}", shapes.make_demo(shape, seed=10 + k), base, tmp))
             print(rows[-1], file=sys.stderr)
         if a.corners:
             pass
         elif os.path.isdir(IFLOW) and not a.quick:
             for name, i in REAL:
+                if not wanted(f"{name}{i}"):
+                    continue
                 rows.append(run_case(f"{name}{i}", np.load(os.path.join(IFLOW, f"{name}.npy"))[i], "hopf", tmp))
                 print(rows[-1], file=sys.stderr)
         elif not a.quick:

@@ -236,12 +236,44 @@ def test_refinement_schedule_is_optax_warmup_cosine():
     assert fit.refine_lengths(fit.default_config(refine_short=0)) == (0, 450)
 
 
+def test_the_polish_moves_the_tube_against_the_learned_cycles_offset():
+    """learned_offset is the normal part of the offset from the tube's centre to the learned cycle
+    (a cycle 1 % wider: 1 % outward everywhere; the same cycle started later in phase: none), and
+    moved shifts the centre line and its phase derivatives by minus that offset, low-passed."""
+    from cpgjax import margins, oscillators
+
+    coef = np.zeros((5, 3))
+    coef[1, 0], coef[2, 1], coef[4, 2] = 1.0, 0.6, 0.2  # an ellipse, bent out of its plane by a second harmonic
+    band = margins.build(coef, n=256)
+    osc = oscillators.get("hopf")
+    tb = fit.build_tables(band, osc, osc.init(), fit.default_config())
+    c = np.asarray(tb.c, np.float64)
+    phi = 2 * np.pi * np.arange(512) / 512
+    wide = cyc.evaluate(coef * np.array([1.01, 1.01, 1.0]), phi)  # x and y 1 % wider
+    off = fit.learned_offset(tb, wide)
+    frame = np.asarray(tb.frame, np.float64)
+    want = np.einsum("mdk,mk->md", frame, np.einsum("mdk,md->mk", frame, cyc.evaluate(coef * [0.01, 0.01, 0.0], band.phase)))
+    np.testing.assert_allclose(off, want, atol=2e-4)  # within the learned cycle's sampling (1/512 of the period)
+    later = cyc.evaluate(coef, phi + 0.3)  # the same loop, its row 0 0.3 rad on (within the search window)
+    assert np.abs(fit.learned_offset(tb, later)).max() < 2e-4
+    assert np.abs(np.sum(np.asarray(tb.dc) * off, 1)).max() < 1e-5  # normal: no tangential part
+    h = np.zeros((5, 3))
+    h[3, 0] = 0.01  # a second-harmonic offset, 1 % in x
+    harmonic = cyc.evaluate(h, band.phase)
+    mv = fit.moved(tb, harmonic, harmonics=2)
+    np.testing.assert_allclose(np.asarray(mv.c), c - harmonic, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(mv.dc), np.asarray(tb.dc) - cyc.evaluate(h, band.phase, 1), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(mv.ddc), np.asarray(tb.ddc) - cyc.evaluate(h, band.phase, 2), atol=1e-4)
+    np.testing.assert_allclose(np.asarray(fit.moved(tb, harmonic, harmonics=1).c), c, atol=1e-6)  # above the cut: dropped
+    assert np.array_equal(np.asarray(mv.frame), np.asarray(tb.frame)) and np.array_equal(np.asarray(mv.w_in), np.asarray(tb.w_in))
+
+
 @pytest.mark.slow  # three short fits, ~9 s of training on both cores: the fast lane's timing-sensitive stream tests share them
 def test_a_fit_off_the_demo_by_more_than_the_target_trains_on():
     """A fit that passes its check with its cycle over polish_above (0.5 %) off the demo's trains on
     (cpgjax.fit.polish), and keeps the result only where it passes again and comes closer; under
     the threshold it does not train on. A short training (600 steps, 16 units) ends 0.53 % off on
-    this ellipse; 300 more steps bring it to 0.20 %, so the margin to either side is wide."""
+    this ellipse; 300 more steps (two halves) bring it to 0.17 %, so the margin to either side is wide."""
     from cpgjax import demonstration
 
     x = demonstration.validate(shapes.make_demo("ellipse", loops=4, noise=0.005, seed=3))
@@ -254,6 +286,11 @@ def test_a_fit_off_the_demo_by_more_than_the_target_trains_on():
     res = fit.fit_cycle(cf, 100.0, config=fit.default_config(**small), seed=0).model
     rec = res.meta["info"]["polish"]
     assert rec["steps"] == 300 and rec["kept"], rec
+    # Two halves: the first at the same tube (0.53 -> 0.24 %), the second against the offset the cycle
+    # then has (the RMS distance the nRMSE measures, the same to within its tangential part and the
+    # rounding of 512 samples), which takes it further (0.17 %; 150 more steps at the same tube: 0.20 %).
+    assert rec["nrmse_after"] < rec["nrmse_half"] < rec["nrmse_before"], rec
+    assert 0.7 * rec["nrmse_half"] < rec["offset"] < 1.3 * rec["nrmse_half"], rec
     assert abs(rec["nrmse_before"] - before) < 1e-3 * before
     assert rec["nrmse_after"] < 0.5 * rec["nrmse_before"]
     assert fit.CheckRecord(**rec["check"]).passes() and res.meta["info"]["check"] == rec["check"]

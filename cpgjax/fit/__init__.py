@@ -16,7 +16,8 @@ The stages, one module each (``pipeline.fit_cycle`` calls them in this order):
 - ``refinement``: closed-loop refinement where the check fails (Adam through RK4 rollouts from
   displaced starts), kept only where it does better by the check;
 - ``polish``: a fit that passes its check but whose cycle is over ``polish_above`` off the demo's
-  trains on, kept only where it still passes and comes closer;
+  trains on, against the tube moved by the learned cycle's offset (iterative learning control),
+  kept only where it still passes and comes closer;
 - ``pipeline``: prepare, train, check, train again from other initial maps where the check fails
   (``retries``), refine the trainings (the better first) where every one still fails, polish, and
   the fit's record (FitInfo, the model file's meta["info"]);
@@ -28,6 +29,7 @@ from cpgjax.fit.ahead import CompileAhead
 from cpgjax.fit.build import Fitted, model_builder, rescaled
 from cpgjax.fit.config import FitConfig, default_config
 from cpgjax.fit.pipeline import FitInfo, FitResult, fit, fit_cycle
+from cpgjax.fit.polish import PolishRecord, learned_offset, moved
 from cpgjax.fit.refinement import (REFINE_ABORT, REFINE_ATTEMPTS, REFINE_GAP_ANCHOR, REFINE_MAX_NRMSE, REFINE_MEDIAN,
                                    REFINE_SHORT_FROM, REFINE_VERTICES, RefineRecord, closed_loop_loss, refine,
                                    refine_lengths, refine_lr, refine_program)

@@ -47,7 +47,7 @@ class CompileAhead:
                 self._done["check"].set()
             if self.cfg.polish_above > 0 and self.cfg.polish_steps > 0 and not self._cancel.is_set():
                 run = train_program(self.pr, polish_config(self.cfg))
-                self.polish = run.lower(self.maps, jax.random.PRNGKey(0)).compile()  # (maps, key) -> (maps, loss)
+                self.polish = run.lower(self.maps, jax.random.PRNGKey(0), self.pr.tb).compile()  # (maps, key, tables) -> (maps, loss)
         except Exception:  # noqa: BLE001 - compiled again where it is needed
             pass
         finally:

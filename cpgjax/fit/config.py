@@ -43,7 +43,7 @@ class FitConfig(NamedTuple):
     retries: int = 1  # full re-trainings (other initial maps) where the first training misses its check, before refining
     # Polish (cpgjax.fit.polish): a fit that passes its check open-loop but whose cycle is still off trains on.
     polish_above: float = 0.005  # orbital nRMSE (fraction of the size) over which it does (the target); 0: never
-    polish_steps: int = 1000  # its extra Adam steps (fresh Adam, warm-up, cosine decay)
+    polish_steps: int = 1000  # its extra Adam steps, in two halves, the second against the learned cycle's offset (fresh Adam each)
     polish_lr: float = 5e-3  # their peak learning rate
 
 

@@ -1,61 +1,129 @@
-"""Polish: a fit that passes its check but whose cycle is still off the demo's trains on.
+"""Polish: a fit that passes its check but whose cycle is still off the demo's trains on, the
+second half of it against the tube moved by the learned cycle's offset (iterative learning control).
 
-The training's last steps still bring the learned cycle closer to the demo's, the more so the
-more joints there are: the 8-D Laikago hip/knee loop ends its 3000 steps 0.58 % of the size off
-(orbital nRMSE), and 1000 more steps bring it to 0.49 % (0.41-0.57 % with other keys and rates). Training longer everywhere costs every
-fit that time and lowers the share of first trainings that pass the check (4000 steps: 35 of 48
-instead of 38), so only a fit whose check passes and whose nRMSE is over ``cfg.polish_above``
-trains on: ``cfg.polish_steps`` more steps of the same tube loss from its maps, with a fresh Adam
-at ``cfg.polish_lr`` (warm-up, then cosine decay, as the training's). The result is checked on the
-same displaced starts and kept only where it passes too and its cycle is closer to the demo's.
+A fit that passes its check can still settle on a cycle off the demo's by more than the target
+(``cfg.polish_above``, 0.5 % of the size, orbital nRMSE): the 8-D Laikago hip/knee loop ends its
+3000 steps 0.69 % off, the error spread along the whole cycle, not at a turn. Training on at the
+same tube barely moves it (1000 more steps: 0.67 %; 3000: 0.46 / 0.58 / 0.72 % at seeds 0-2): what
+is left is the maps' systematic error, the same maps on the same tube settling on the same offset.
+So the polish trains ``cfg.polish_steps`` more steps from the maps in two halves, each with a
+fresh Adam at ``cfg.polish_lr`` (warm-up, then cosine decay, as the training's):
+
+1. at the same tube, what training longer gives (the whole gain of a fit that is merely short of
+   steps: the tests' 16-unit ellipse, 0.53 -> 0.24 %);
+2. against the offset the learned cycle then has: the offset o(phi) from the tube's centre c(phi)
+   to that cycle, its normal part (the tangential part is phase, not shape) low-passed to the
+   cycle's own harmonics, and the tube's centre line moved to c - o (c' - o', c'' - o'' with it;
+   the normal frame and the half-widths stay). Where the maps' error is the same on the moved
+   tube, the learned cycle lands on c.
+
+The result is checked on the same displaced starts and kept only where it passes and its cycle
+came closer to the demo's. Laikago8d at seeds 0 / 1 / 2 (session 24): 0.69 / 0.92 / 0.75 %
+open-loop; 1000 steps at the same tube 0.67 / 0.61 / 0.72 %; 1000 against the offset from the
+start 0.42 / 0.57 / 0.48 % (16-unit ellipse: 0.35 %); these two halves 0.43 / 0.40 / 0.48 % (ellipse
+0.17 %). Another 1000 steps against the offset after that: 0.44 / 0.41 / 0.50 %.
+
+The check passes only where the learned cycle is within 2 % of the size of the demo's
+(``acceptance.CHECK_GAP``), so the offsets are small against the tube's widths. A cycle that cuts a
+sharp tip by more (the hip-knee-ankle walk's first training, 9.5 % off) fails its check and is
+refined on the closed loop instead: its tube moved by that offset, its next training stalled
+(94 -> 8.5 % of the starts back). That refined fit (0.60 %) is not polished: any open-loop step
+from it (200 at 1e-3) cuts the tip again.
 """
 from __future__ import annotations
 
 from typing import NamedTuple
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
+from cpgjax import cycle as cyc
+from cpgjax import orbit
 from cpgjax.errors import InputError
 from cpgjax.fit.acceptance import checked, shape_error
 from cpgjax.fit.build import Fitted, rescaled
 from cpgjax.fit.config import FitConfig
 from cpgjax.fit.training import polish_config, train_program
+from cpgjax.fit.tube import Tables
+
+WINDOW = 8  # the learned cycle's point nearest c(phi) is looked for within 1 / WINDOW of the period of phi
 
 
 class PolishRecord(NamedTuple):
     """Where a fit trained on, as meta["info"]["polish"] stores it."""
 
-    steps: int  # the extra Adam steps
+    steps: int  # the extra Adam steps, both halves
     nrmse_before: float  # orbital nRMSE of the checked fit, fraction of the size
-    nrmse_after: float | None  # the same after the extra steps (None where they gave no periodic orbit)
+    nrmse_after: float | None  # the same after the polish (None where it gave no periodic orbit)
     check: dict | None  # the polished fit's check (acceptance.CheckRecord); None where it had no orbit
     kept: bool  # whether the polished maps replaced the fit's
+    nrmse_half: float | None = None  # orbital nRMSE after the first half (at the same tube)
+    offset: float | None = None  # RMS of the offset the second half trained against, fraction of the size
+
+
+def learned_offset(tb: Tables, learned: np.ndarray) -> np.ndarray:
+    """The normal part of the offset [M, D] from each table point c(phi) to the learned cycle [n, D]
+    (normalised units; row j at time phase 2 pi j / n, row 0 nearest the demo's phase 0): its nearest
+    sample within 1 / WINDOW of the period of phi, projected on the normal frame at phi."""
+    c, frame = np.asarray(tb.c, np.float64), np.asarray(tb.frame, np.float64)
+    lc = np.asarray(learned, np.float64)
+    m, n = len(c), len(lc)
+    half = n // (2 * WINDOW)
+    rows = (np.round(np.arange(m) * n / m).astype(int)[:, None] + np.arange(-half, half + 1)[None]) % n  # [M, W]
+    d2 = np.sum((lc[rows] - c[:, None]) ** 2, axis=2)
+    e = lc[rows[np.arange(m), np.argmin(d2, axis=1)]] - c
+    return np.einsum("mdk,mk->md", frame, np.einsum("mdk,md->mk", frame, e))
+
+
+def moved(tb: Tables, offset: np.ndarray, harmonics: int) -> Tables:
+    """The tube with its centre line moved by -offset [M, D] low-passed to ``harmonics`` (c, c' and c''
+    alike; frame and half-widths kept)."""
+    m = len(offset)
+    spec = np.fft.rfft(offset, axis=0)
+    spec[harmonics + 1:] = 0.0
+    k = 1j * np.arange(spec.shape[0])[:, None]
+    shift = [np.fft.irfft(spec * k**order, n=m, axis=0).astype(np.float32) for order in range(3)]
+    return tb._replace(c=tb.c - jnp.asarray(shift[0]), dc=tb.dc - jnp.asarray(shift[1]), ddc=tb.ddc - jnp.asarray(shift[2]))
+
+
+def _settled(setup, maps, name: str):
+    """(the CPG with ``maps``, time-scaled; its learned cycle [512, D] in normalised units). Raises
+    InputError where the maps diverged or give no periodic orbit."""
+    if not all(np.all(np.isfinite(np.asarray(a))) for a in jax.tree_util.tree_leaves(maps)):
+        raise InputError(f"{name}: polish diverged")
+    model, t_learned = rescaled(setup.make_model(maps, 2 * np.pi / setup.cycle.period, {}), name)
+    return model, t_learned, orbit.learned_cycle(orbit.normalised(model)).points
 
 
 def polished(fitted: Fitted, key, setup, cfg: FitConfig, name: str, program=None) -> tuple[Fitted, PolishRecord | None]:
-    """``fitted`` trained ``cfg.polish_steps`` more steps and checked again, where it passed its check
-    open-loop with its cycle over cfg.polish_above off. ``key``: the key its training drew from (the
-    check's starts are the same). ``program``: ``train_program(setup.problem, polish_config(cfg))``
-    compiled ahead (CompileAhead.polish), if any. Returns (the better fit, the record; None where it
-    did not train on)."""
-    if not (cfg.polish_above > 0 and cfg.polish_steps > 0 and fitted.refine is None and fitted.check is not None
+    """``fitted`` trained ``cfg.polish_steps`` more steps in two halves (module docstring) and checked
+    again, where it passed its check open-loop with its cycle over cfg.polish_above off. ``key``: the
+    key its training drew from (the check's starts are the same). ``program``:
+    ``train_program(setup.problem, polish_config(cfg))`` (one half) compiled ahead for a tables
+    argument (CompileAhead.polish), if any. Returns (the better fit, the record; None where it did
+    not train on)."""
+    if not (cfg.polish_above > 0 and cfg.polish_steps > 1 and fitted.refine is None and fitted.check is not None
             and fitted.check.passes()):
         return fitted, None
     before = shape_error(fitted.model, fitted.learned)
     if before <= cfg.polish_above:
         return fitted, None
-    run = train_program(setup.problem, polish_config(cfg)) if program is None else program
-    maps, loss = run(fitted.maps, jax.random.fold_in(key, 4))
-    loss = float(loss)
+    pr = setup.problem
+    run = train_program(pr, polish_config(cfg)) if program is None else program
+    half = offset = None
     try:
-        if not np.isfinite(loss):
-            raise InputError(f"{name}: polish diverged")
-        model, t_learned = rescaled(setup.make_model(maps, 2 * np.pi / setup.cycle.period, {}), name)
+        maps, _ = run(fitted.maps, jax.random.fold_in(key, 4), pr.tb)
+        model, _, learned = _settled(setup, maps, name)
+        half = shape_error(model, learned)
+        shift = learned_offset(pr.tb, learned)
+        offset = float(np.sqrt(np.mean(np.sum(shift**2, 1))) / pr.size)
+        maps, loss = run(maps, jax.random.fold_in(key, 5), moved(pr.tb, shift, cyc.n_harmonics(setup.cycle.coef)))
+        model, t_learned, _ = _settled(setup, maps, name)
     except InputError:
-        return fitted, PolishRecord(cfg.polish_steps, before, None, None, False)
-    cand = checked(Fitted(model, maps, loss, t_learned), setup.problem, cfg, jax.random.fold_in(key, 1))
+        return fitted, PolishRecord(cfg.polish_steps, before, None, None, False, half, offset)
+    cand = checked(Fitted(model, maps, float(loss), t_learned), pr, cfg, jax.random.fold_in(key, 1))
     after = shape_error(cand.model, cand.learned)
     keep = cand.check.passes() and after < before
-    record = PolishRecord(cfg.polish_steps, before, after, cand.check._asdict(), bool(keep))
+    record = PolishRecord(cfg.polish_steps, before, after, cand.check._asdict(), bool(keep), half, offset)
     return (cand if keep else fitted), record

@@ -47,19 +47,23 @@ def train(key, pr: Problem, cfg: FitConfig, program=None):
 
 
 def polish_config(cfg: FitConfig) -> FitConfig:
-    """The training settings of the polish (cpgjax.fit.polish): its steps at its peak learning rate."""
-    return cfg._replace(steps=cfg.polish_steps, lr=cfg.polish_lr)
+    """The training settings of each half of the polish (cpgjax.fit.polish): half its steps, at its peak learning rate."""
+    return cfg._replace(steps=cfg.polish_steps // 2, lr=cfg.polish_lr)
 
 
 def train_program(pr: Problem, cfg: FitConfig):
-    """The jit-compiled training loop: (initial maps, key) -> (maps, mean loss of the last 100 steps)."""
+    """The jit-compiled training loop: (initial maps, key[, tables]) -> (maps, mean loss of the last
+    100 steps). ``tables``: the tube tables to draw from in place of ``pr.tb`` (an argument, so one
+    compiled program trains on tubes moved elsewhere: cpgjax.fit.polish)."""
     tx = optax.adam(optax.warmup_cosine_decay_schedule(0.0, cfg.lr, min(200, cfg.steps // 10), cfg.steps, cfg.lr * 0.01))
 
     @jax.jit
-    def run(mp, key):
+    def run(mp, key, tables=None):
+        tb = pr.tb if tables is None else tables
+
         def body(carry, k):
             mp, st = carry
-            batch = sample(k, pr.tb, cfg.batch, cfg, pr.base_radius)
+            batch = sample(k, tb, cfg.batch, cfg, pr.base_radius)
             loss, g = jax.value_and_grad(lambda m: tube_loss(pr, cfg, m, batch))(mp)
             u, st = tx.update(g, st, mp)
             return (optax.apply_updates(mp, u), st), loss
