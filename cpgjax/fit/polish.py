@@ -18,7 +18,7 @@ fresh Adam at ``cfg.polish_lr`` (warm-up, then cosine decay, as the training's):
    tube, the learned cycle lands on c.
 
 The result is checked on the same displaced starts and kept only where it passes and its cycle
-came closer to the demo's. Laikago8d at seeds 0 / 1 / 2 (session 24): 0.69 / 0.92 / 0.75 %
+came closer to the demo's. Laikago8d at seeds 0 / 1 / 2: 0.69 / 0.92 / 0.75 %
 open-loop; 1000 steps at the same tube 0.67 / 0.61 / 0.72 %; 1000 against the offset from the
 start 0.42 / 0.57 / 0.48 % (16-unit ellipse: 0.35 %); these two halves 0.43 / 0.40 / 0.48 % (ellipse
 0.17 %). Another 1000 steps against the offset after that: 0.44 / 0.41 / 0.50 %.
@@ -121,9 +121,9 @@ def polished(fitted: Fitted, key, setup, cfg: FitConfig, name: str, program=None
         maps, loss = run(maps, jax.random.fold_in(key, 5), moved(pr.tb, shift, cyc.n_harmonics(setup.cycle.coef)))
         model, t_learned, _ = _settled(setup, maps, name)
     except InputError:
-        return fitted, PolishRecord(cfg.polish_steps, before, None, None, False, half, offset)
+        return fitted, PolishRecord(2 * (cfg.polish_steps // 2), before, None, None, False, half, offset)
     cand = checked(Fitted(model, maps, float(loss), t_learned), pr, cfg, jax.random.fold_in(key, 1))
     after = shape_error(cand.model, cand.learned)
     keep = cand.check.passes() and after < before
-    record = PolishRecord(cfg.polish_steps, before, after, cand.check._asdict(), bool(keep), half, offset)
+    record = PolishRecord(2 * (cfg.polish_steps // 2), before, after, cand.check._asdict(), bool(keep), half, offset)
     return (cand if keep else fitted), record
