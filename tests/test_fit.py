@@ -289,7 +289,7 @@ def test_a_fit_off_the_demo_by_more_than_the_target_trains_on():
     # Two halves: the first at the same tube (0.53 -> 0.24 %), the second against the offset the cycle
     # then has (the RMS distance the nRMSE measures, the same to within its tangential part and the
     # rounding of 512 samples), which takes it further (0.17 %; 150 more steps at the same tube: 0.20 %).
-    assert rec["nrmse_after"] < rec["nrmse_half"] < rec["nrmse_before"], rec
+    assert rec["halves"] == 2 and rec["nrmse_after"] < rec["nrmse_half"] < rec["nrmse_before"], rec
     assert 0.7 * rec["nrmse_half"] < rec["offset"] < 1.3 * rec["nrmse_half"], rec
     assert abs(rec["nrmse_before"] - before) < 1e-3 * before
     assert rec["nrmse_after"] < 0.5 * rec["nrmse_before"]
@@ -301,6 +301,25 @@ def test_a_fit_off_the_demo_by_more_than_the_target_trains_on():
     high = fit.fit_cycle(cf, 100.0, config=fit.default_config(**{**small, "polish_above": 0.01}), seed=0).model
     assert high.meta["info"]["polish"] is None
 
+
+
+@pytest.mark.slow  # one short fit (~4 s)
+def test_where_the_moved_tube_misses_the_check_the_first_half_is_kept(monkeypatch):
+    """Where the second half's maps miss the check (here: the tube moved by 30 x the offset, ~8 % of
+    the size, so the cycle lands that far off the demo's), the first half's maps alone are checked and
+    kept where they pass and came closer."""
+    from cpgjax import demonstration
+    from cpgjax.fit import polish
+
+    x = demonstration.validate(shapes.make_demo("ellipse", loops=4, noise=0.005, seed=3))
+    cf = demonstration.extract_cycle(x, 100.0, "ellipse")
+    real = polish.moved
+    monkeypatch.setattr(polish, "moved", lambda tb, offset, harmonics: real(tb, 30.0 * offset, harmonics))
+    res = fit.fit_cycle(cf, 100.0, config=fit.default_config(width=16, steps=600, polish_steps=300), seed=0).model
+    rec = res.meta["info"]["polish"]
+    assert rec["kept"] and rec["halves"] == 1, rec
+    assert rec["nrmse_after"] < rec["nrmse_before"] and abs(rec["nrmse_after"] - rec["nrmse_half"]) < 0.05 * rec["nrmse_half"]
+    assert fit.CheckRecord(**rec["check"]).passes() and res.meta["info"]["check"] == rec["check"]
 
 def test_cycle_gap_and_the_fit_warning():
     """The fit's shape gap is the Hausdorff distance of the two sampled cycles; the CLI's warning

@@ -18,7 +18,11 @@ fresh Adam at ``cfg.polish_lr`` (warm-up, then cosine decay, as the training's):
    tube, the learned cycle lands on c.
 
 The result is checked on the same displaced starts and kept only where it passes and its cycle
-came closer to the demo's. Laikago8d at seeds 0 / 1 / 2: 0.69 / 0.92 / 0.75 %
+came closer to the demo's; where it does not, the first half's maps alone are checked and kept on the
+same terms. The moved tube can leave some of the check's starts, which sit 2-5 % off the demo's cycle,
+outside its training zone: the peer suite's noise draw of the 8-D Laikago loop (0.86 % after a retry)
+came to 0.43 % after both halves but left starts behind, and its first half alone gives 0.60 % (all
+1000 steps at the same tube: 0.55 %). Laikago8d at seeds 0 / 1 / 2: 0.69 / 0.92 / 0.75 %
 open-loop; 1000 steps at the same tube 0.67 / 0.61 / 0.72 %; 1000 against the offset from the
 start 0.42 / 0.57 / 0.48 % (16-unit ellipse: 0.35 %); these two halves 0.43 / 0.40 / 0.48 % (ellipse
 0.17 %). Another 1000 steps against the offset after that: 0.44 / 0.41 / 0.50 %.
@@ -55,11 +59,12 @@ class PolishRecord(NamedTuple):
 
     steps: int  # the extra Adam steps, both halves
     nrmse_before: float  # orbital nRMSE of the checked fit, fraction of the size
-    nrmse_after: float | None  # the same after the polish (None where it gave no periodic orbit)
-    check: dict | None  # the polished fit's check (acceptance.CheckRecord); None where it had no orbit
+    nrmse_after: float | None  # the same for the kept maps, or where none were kept both halves' (None: no periodic orbit)
+    check: dict | None  # their check (acceptance.CheckRecord); None where they had no orbit
     kept: bool  # whether the polished maps replaced the fit's
     nrmse_half: float | None = None  # orbital nRMSE after the first half (at the same tube)
     offset: float | None = None  # RMS of the offset the second half trained against, fraction of the size
+    halves: int = 0  # the kept maps': 2 (both), 1 (the first alone, where both missed the check or came no closer), 0 (none)
 
 
 def learned_offset(tb: Tables, learned: np.ndarray) -> np.ndarray:
@@ -111,19 +116,31 @@ def polished(fitted: Fitted, key, setup, cfg: FitConfig, name: str, program=None
         return fitted, None
     pr = setup.problem
     run = train_program(pr, polish_config(cfg)) if program is None else program
-    half = offset = None
+    steps = 2 * (cfg.polish_steps // 2)
     try:
-        maps, _ = run(fitted.maps, jax.random.fold_in(key, 4), pr.tb)
-        model, _, learned = _settled(setup, maps, name)
-        half = shape_error(model, learned)
-        shift = learned_offset(pr.tb, learned)
-        offset = float(np.sqrt(np.mean(np.sum(shift**2, 1))) / pr.size)
+        maps, loss = run(fitted.maps, jax.random.fold_in(key, 4), pr.tb)
+        model, t_learned, learned = _settled(setup, maps, name)
+    except InputError:
+        return fitted, PolishRecord(steps, before, None, None, False)
+    first = Fitted(model, maps, float(loss), t_learned)  # half 1 alone: the fallback
+    half = shape_error(model, learned)
+    shift = learned_offset(pr.tb, learned)
+    offset = float(np.sqrt(np.mean(np.sum(shift**2, 1))) / pr.size)
+    cands = []
+    try:
         maps, loss = run(maps, jax.random.fold_in(key, 5), moved(pr.tb, shift, cyc.n_harmonics(setup.cycle.coef)))
         model, t_learned, _ = _settled(setup, maps, name)
+        cands.append((2, Fitted(model, maps, float(loss), t_learned)))
     except InputError:
-        return fitted, PolishRecord(2 * (cfg.polish_steps // 2), before, None, None, False, half, offset)
-    cand = checked(Fitted(model, maps, float(loss), t_learned), pr, cfg, jax.random.fold_in(key, 1))
-    after = shape_error(cand.model, cand.learned)
-    keep = cand.check.passes() and after < before
-    record = PolishRecord(2 * (cfg.polish_steps // 2), before, after, cand.check._asdict(), bool(keep), half, offset)
-    return (cand if keep else fitted), record
+        pass
+    cands.append((1, first))
+    record = None
+    for halves, cand in cands:
+        cand = checked(cand, pr, cfg, jax.random.fold_in(key, 1))
+        after = shape_error(cand.model, cand.learned)
+        keep = cand.check.passes() and after < before
+        if record is None or keep:
+            record = PolishRecord(steps, before, after, cand.check._asdict(), bool(keep), half, offset, halves if keep else 0)
+        if keep:
+            return cand, record
+    return fitted, record
