@@ -45,7 +45,7 @@ class CompileAhead:
                 m = orbit.normalised(self.stand_in)
                 basin.warm_up(m, self.cfg.refine_check, **report.RECOVERY_SWEEP, duration=3 * m.period)
                 self._done["check"].set()
-            if self.cfg.polish_above > 0 and self.cfg.polish_steps > 0 and not self._cancel.is_set():
+            if self.cfg.polish_above > 0 and self.cfg.polish_steps > 1 and not self._cancel.is_set():
                 run = train_program(self.pr, polish_config(self.cfg))
                 self.polish = run.lower(self.maps, jax.random.PRNGKey(0), self.pr.tb).compile()  # (maps, key, tables) -> (maps, loss)
         except Exception:  # noqa: BLE001 - compiled again where it is needed

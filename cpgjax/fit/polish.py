@@ -92,13 +92,12 @@ def moved(tb: Tables, offset: np.ndarray, harmonics: int) -> Tables:
     return tb._replace(c=tb.c - jnp.asarray(shift[0]), dc=tb.dc - jnp.asarray(shift[1]), ddc=tb.ddc - jnp.asarray(shift[2]))
 
 
-def _settled(setup, maps, name: str):
-    """(the CPG with ``maps``, time-scaled; its learned cycle [512, D] in normalised units). Raises
-    InputError where the maps diverged or give no periodic orbit."""
+def _model(setup, maps, name: str):
+    """(the time-scaled CPG with ``maps``, its period before scaling). Raises InputError where the maps
+    diverged or give no periodic orbit."""
     if not all(np.all(np.isfinite(np.asarray(a))) for a in jax.tree_util.tree_leaves(maps)):
         raise InputError(f"{name}: polish diverged")
-    model, t_learned = rescaled(setup.make_model(maps, 2 * np.pi / setup.cycle.period, {}), name)
-    return model, t_learned, orbit.learned_cycle(orbit.normalised(model)).points
+    return rescaled(setup.make_model(maps, 2 * np.pi / setup.cycle.period, {}), name)
 
 
 def polished(fitted: Fitted, key, setup, cfg: FitConfig, name: str, program=None) -> tuple[Fitted, PolishRecord | None]:
@@ -119,17 +118,18 @@ def polished(fitted: Fitted, key, setup, cfg: FitConfig, name: str, program=None
     steps = 2 * (cfg.polish_steps // 2)
     try:
         maps, loss = run(fitted.maps, jax.random.fold_in(key, 4), pr.tb)
-        model, t_learned, learned = _settled(setup, maps, name)
+        model, t_learned = _model(setup, maps, name)
     except InputError:
         return fitted, PolishRecord(steps, before, None, None, False)
     first = Fitted(model, maps, float(loss), t_learned)  # half 1 alone: the fallback
+    learned = orbit.learned_cycle(orbit.normalised(model)).points  # [512, D], normalised units
     half = shape_error(model, learned)
     shift = learned_offset(pr.tb, learned)
     offset = float(np.sqrt(np.mean(np.sum(shift**2, 1))) / pr.size)
     cands = []
     try:
         maps, loss = run(maps, jax.random.fold_in(key, 5), moved(pr.tb, shift, cyc.n_harmonics(setup.cycle.coef)))
-        model, t_learned, _ = _settled(setup, maps, name)
+        model, t_learned = _model(setup, maps, name)
         cands.append((2, Fitted(model, maps, float(loss), t_learned)))
     except InputError:
         pass
