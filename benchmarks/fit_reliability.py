@@ -6,7 +6,7 @@ too, refines on the closed loop (15-45 s instead of 9-15 s). ``fit_quality.py`` 
 how much of a case's fit time is luck. Each case trains ``--seeds`` times in one process (one
 compilation), with the same keys and the same check as ``cpgjax fit --seed S``.
 
-    python benchmarks/fit_reliability.py [--seeds 6] [--cases star,gait,...] [--iflow] [--json out.json]
+    python benchmarks/fit_reliability.py [--seeds 6] [--cases star,gait,...] [--iflow] [--set narrowing=0 ...] [--json out.json]
 """
 import argparse
 import json
@@ -49,18 +49,30 @@ def first_checks(name, demo, rate, seeds, cfg):
     return out
 
 
+def _setting(kv: str):
+    """'key=value' -> (key, value typed as FitConfig's default for key)."""
+    key, _, value = kv.partition("=")
+    default = fit.default_config()._asdict()
+    if key not in default or not value:
+        raise SystemExit(f"--set {kv}: expected KEY=VALUE with KEY one of FitConfig's fields")
+    kind = type(default[key])
+    return key, (value.lower() in ("1", "true", "yes")) if kind is bool else kind(value)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=6)
     ap.add_argument("--cases", help="comma-separated case names (default: the corner shapes and mocap loops)")
     ap.add_argument("--iflow", action="store_true", help="the iflow demos as well")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a FitConfig setting other than its default (repeatable), e.g. narrowing=0")
     ap.add_argument("--json")
     a = ap.parse_args()
     cases = corner_cases() + (iflow_cases() if a.iflow else [])
     if a.cases:
         want = a.cases.split(",")
         cases = [c for c in cases + iflow_cases() if c[0] in want]
-    cfg = fit.default_config()
+    cfg = fit.default_config(**dict(_setting(kv) for kv in a.set))
     rows, total, passed = [], 0, 0
     print("| demo | first-training checks passed | recovered (min) | gap (max, % of size) | seconds |")
     print("|---|---|---|---|---|")

@@ -21,6 +21,9 @@ Session 17 added polish (cpgjax.fit.polish) to the record: three config keys and
 (none of the three trains on: two are refined, one has no check); the maps stayed bit for bit.
 Session 21 added ``arc_phase`` (B's arc-length phase, for D > 2 only) to the record's config, in every
 set: the pinned fits are 2-D, so their maps, losses and rollouts are unchanged (checked bit for bit here).
+``narrowing`` (2-D: a shorter decay where the band narrows fast, cpgjax.fit.tube.decay_times) joined the
+record's config the same way, in every set: the pinned ellipse's band never narrows faster than 1 / tau,
+so its tables keep tau exactly and the maps stayed bit for bit.
 
 Bit for bit holds on one kind of machine only: XLA compiles for the host's vector units, so the
 float32 rounding of the same program differs between CPUs with and without AVX-512 (seen

@@ -192,3 +192,74 @@ def test_the_radial_floor_scales_forward_targets_where_the_tube_is_thin(shape):
         assert moved.sum() > 200
         np.testing.assert_allclose(off1[moved], 0.5 * off0[moved], rtol=1e-3, atol=1e-5)
         np.testing.assert_allclose(p1[:, 2:], 0.5 * p0[:, 2:], rtol=1e-5, atol=1e-7)
+
+
+def _margin_flow(w: np.ndarray, tau: np.ndarray, loops: int = 2, sub: int = 8) -> np.ndarray:
+    """A point on the margin of a band of half-widths w [M] under the tube flow s' = -s / tau(phi),
+    phi' = 1 (rad of phase), from every table phase at once: [start, step] of s / w along the way."""
+    m = len(w)
+    s = w.astype(float).copy()
+    out = []
+    for k in range(loops * m * sub):  # Euler on a grid `sub` times finer than the table's
+        i = (np.arange(m) + k // sub) % m
+        s = s * np.exp(-(2 * np.pi / (m * sub)) / tau[i])
+        if (k + 1) % sub == 0:
+            out.append(s / w[(np.arange(m) + (k + 1) // sub) % m])
+    return np.stack(out, 1)
+
+
+def test_the_tube_flow_decays_offsets_at_least_as_fast_as_the_band_narrows():
+    """The band maps into itself (seed IV.C) only where an offset on the margin decays at least as fast
+    as the margin comes in ahead of it. A band that narrows 37-fold within ~0.2 rad (as gait's outer
+    margin does before its heel-strike corner, 7.5 % -> 0.2 % of the size) breaks that at the fit's
+    tau (0.04 of the period, 0.25 rad): a point on its margin ends up 12 x outside. decay_times shortens
+    the decay there, so every margin point stays inside (the factor 1.5 is the margin for the central
+    difference, which lags the fall: at 1.0 a point ends 0.2 % outside); where the band narrows slower
+    than 1 / tau, tau is kept exactly (the pinned fits' tables, tests/test_fit_pinned.py, are bit for
+    bit those of tau alone)."""
+    from cpgjax.fit import tube
+
+    m = 512
+    phi = 2 * np.pi * np.arange(m) / m
+    drop = 0.002 + 0.073 / (1.0 + np.exp((phi - 1.5) / 0.03))  # 7.5 % -> 0.2 % of the size around 1.5 rad
+    steep = np.maximum(drop, 0.002 + 0.073 * np.clip((phi - 1.7) / 3.0, 0.0, 1.0))  # then widens back slowly
+    tau = 2 * np.pi * 0.04
+    plain = tube.decay_times(steep, tau, 0.0)
+    assert np.all(plain == tau)
+    assert _margin_flow(steep, plain).max() > 10.0  # at tau alone the margin point leaves the band
+    short = tube.decay_times(steep, tau, 1.5)
+    assert short.min() < 0.2 * tau
+    assert _margin_flow(steep, short).max() < 1.0  # 0.975 (narrowing 1.0: 1.002, the central difference lags)
+    gentle = 0.05 * (1.0 + 0.5 * np.cos(phi))  # ln w falls at most 0.58 / rad x 1.5 < 1 / tau = 4 / rad
+    assert np.all(tube.decay_times(gentle, tau, 1.5) == tau)
+
+
+def test_samples_on_a_narrowing_margin_get_the_shorter_decay():
+    """The tube's samples draw their inward velocity target from the decay-time tables: at gait's
+    heel-strike corner (its outer margin narrows 7.5 % -> 0.5 % of the size) the outer samples'
+    normal target is w / tau_out, over 4 x the plain tube flow's w / tau; elsewhere it is w / tau."""
+    import jax
+
+    from cpgjax import demonstration
+    from cpgjax.fit import pipeline, tube
+
+    cf = demonstration.extract_cycle(demonstration.validate(shapes.make_demo("gait", noise=0.005, seed=0)), 100.0, "gait")
+    cfg = fit.default_config()
+    pr = pipeline.prepare(cf.cycle, cfg, "gait").problem
+    tb = pr.tb
+    tau = np.float32(2 * np.pi * cfg.tau)
+    t_out, t_in = np.asarray(tb.tau_out), np.asarray(tb.tau_in)
+    assert t_out.min() < 0.25 * tau and np.mean(t_out == tau) > 0.5 and np.mean(t_in == tau) > 0.5
+    key = jax.random.PRNGKey(0)
+    x, _, v = (np.asarray(a) for a in tube.sample(key, tb, 4096, cfg, pr.base_radius))
+    i = np.asarray(jax.random.randint(jax.random.split(key, 5)[0], (4096,), 0, len(t_out)))  # the samples' table phases
+    c, frame, dc = np.asarray(tb.c), np.asarray(tb.frame)[:, :, 0], np.asarray(tb.dc)
+    s = np.einsum("nd,nd->n", x - c[i], frame[i])
+    assert np.allclose(x, c[i] + s[:, None] * frame[i], atol=1e-6)  # the phases recovered right
+    width = np.where(s > 0, np.asarray(tb.w_out)[i], np.asarray(tb.w_in)[i])
+    local = np.where(s > 0, t_out[i], t_in[i])
+    ok = (np.abs(s) < width) & (np.abs(s) > 1e-5)  # within the margins: the target is -s / tau there
+    normal_v = np.einsum("nd,nd->n", v, frame[i]) - np.einsum("nd,nd->n", dc[i], frame[i])  # c' is normal to the frame
+    np.testing.assert_allclose(normal_v[ok], -s[ok] / local[ok], rtol=1e-4, atol=1e-6)
+    short = ok & (local < 0.25 * tau)
+    assert short.sum() > 5 and np.all(np.abs(normal_v[short]) > 4 * np.abs(s[short]) / tau)

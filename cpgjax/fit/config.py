@@ -13,6 +13,7 @@ class FitConfig(NamedTuple):
     batch: int = 1024  # samples per step
     lr: float = 1e-2  # peak learning rate (warm-up, then cosine decay)
     tau: float = 0.04  # offset decay time constant, fraction of the period
+    narrowing: float = 1.5  # 2-D: where the band narrows faster than 1 / tau, offsets decay this many times as fast as it narrows (cpgjax.fit.tube); 0: at tau everywhere
     band: float = 0.12  # largest margin half-width, fraction of the cycle size
     alpha: float = 0.45  # largest margin half-width, fraction of the local reach
     round_radius: float = RADIUS  # strokes that double back closer than 2 x this (fraction of the size) are spread to it; 0: off

@@ -36,6 +36,18 @@ offset delta = N(phi) s (s scaled by the local half-width, u = s / width):
   (Poincare-Bendixson) and an offset decays as exp(-t / tau); on the cycle
   (u = 0) it is the demo's own velocity, so the period is the demo's. Beyond
   the margins (1 < |u| <= 2.5, within the reach) the inward speed saturates.
+  That holds only where the band narrows no faster than exp(-phi / tau): ahead
+  of a sharp corner it can narrow faster (gait's outer margin, 7.5 -> 0.5 % of
+  the size within 0.15 rad before its heel-strike corner, against tau = 0.25
+  rad), and a point on the margin would end up outside, beyond the training
+  zone. There tau is shortened, per side, to 1 / (``narrowing`` x the rate
+  ln(half-width) falls per rad) (``decay_times``). With it, gait's first
+  training brings every displaced start back at seeds 0 and 1 (96.5 / 98 %
+  before). 2-D only: for D > 2 a sample's half-width follows its own normal
+  direction (below), and the band table's worst-direction half-width, the only
+  one tabulated, narrowed the hip-knee-ankle walk's and the 6-D walk's tubes
+  where they had room: 0.60 -> 0.94 % nRMSE (Hausdorff 1.6 -> 11 %) and
+  0.29 -> 0.47 % (1.1 -> 1.9 %);
   For D > 2 the tube is as wide as each normal direction allows: a sample's
   half-width is alpha x the reach along its own normal direction (capped at
   ``band``), not the worst direction's, so a tight bend or a near pass of
@@ -80,6 +92,8 @@ class Tables(NamedTuple):
     base_pts: jax.Array  # [M, L, 2] base margins at those levels
     size: float  # bounding-box diagonal of the cycle
     obstacles: jax.Array  # [M, K, D-1] bisector planes of the directional reach (margins.directional_obstacles)
+    tau_in: jax.Array  # [M] the tube flow's decay time inside (rad of phase): tau, less where the band narrows fast (decay_times)
+    tau_out: jax.Array  # [M] the same outside (D > 2: every direction's)
 
 
 def base_phase(band: margins.Band, power: float) -> np.ndarray:
@@ -92,6 +106,20 @@ def base_phase(band: margins.Band, power: float) -> np.ndarray:
     return band.phase[0] + 2 * np.pi * cum / (cum[-1] + 0.5 * (w[0] + w[-1]))
 
 
+def decay_times(w: np.ndarray, tau: float, narrowing: float) -> np.ndarray:
+    """The tube flow's decay time (rad of phase) at each table phase for a band of half-widths w [M]:
+    tau, or less where the band narrows faster than an offset decays, so that a point on the margin
+    stays inside: 1 / (narrowing x the rate ln w falls per rad), that rate by central difference and
+    the largest of it and its two neighbours'. narrowing 0: tau everywhere."""
+    if narrowing <= 0:
+        return np.full(len(w), tau)
+    lw = np.log(w)
+    fall = np.maximum(-(np.roll(lw, -1) - np.roll(lw, 1)) * len(w) / (4 * np.pi), 0.0) * narrowing
+    fall = np.maximum(fall, np.maximum(np.roll(fall, 1), np.roll(fall, -1)))
+    with np.errstate(divide="ignore"):
+        return np.minimum(tau, 1.0 / fall)
+
+
 def build_tables(band: margins.Band, osc, base_params, cfg: FitConfig) -> Tables:
     rho_max = cfg.rho_base * cfg.outside
     levels = np.linspace(-rho_max, rho_max, 15)
@@ -99,10 +127,13 @@ def build_tables(band: margins.Band, osc, base_params, cfg: FitConfig) -> Tables
     pts = np.stack([oscillators.margin(osc, base_params, theta, r) for r in levels], axis=1)
     u_in = np.clip(0.9 * band.reach_in / band.inner, 1.0, cfg.outside)
     u_out = np.clip(0.9 * band.reach_out / band.outer, 1.0, cfg.outside)
+    tau = 2 * np.pi * cfg.tau
+    narrowing = cfg.narrowing if band.c.shape[1] == 2 else 0.0  # 2-D only (module docstring)
     f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
     return Tables(f32(band.c), f32(band.dc), f32(band.ddc), f32(band.frame), f32(band.inner), f32(band.outer),
                   f32(u_in), f32(u_out), f32(levels), f32(pts), float(np.linalg.norm(band.c.max(0) - band.c.min(0))),
-                  f32(band.obstacles))
+                  f32(band.obstacles), f32(decay_times(band.inner, tau, narrowing)),
+                  f32(decay_times(band.outer, tau, narrowing)))
 
 
 def sample(key, tb: Tables, n: int, cfg: FitConfig, base_radius: float):
@@ -118,6 +149,7 @@ def sample(key, tb: Tables, n: int, cfg: FitConfig, base_radius: float):
         u_far = jnp.where(u > 0, 1.0 + far * (tb.u_out[i] - 1.0), -(1.0 + far * (tb.u_in[i] - 1.0)))
         u = jnp.where(on_cycle, 0.0, jnp.where(outside, u_far, u))
         width = jnp.where(u > 0, tb.w_out[i], tb.w_in[i])
+        tau = jnp.where(u > 0, tb.tau_out[i], tb.tau_in[i])
         s = (u * width)[:, None]  # [n, 1]
         uvec = u[:, None]
         umag = jnp.abs(u)
@@ -135,13 +167,13 @@ def sample(key, tb: Tables, n: int, cfg: FitConfig, base_radius: float):
         r = jnp.where(on_cycle, 0.0, jnp.where(outside, far, r))
         uvec = nu * r[:, None]
         umag = r
+        tau = tb.tau_out[i]
         s = uvec * width[:, None]
     delta = jnp.einsum("ndk,nk->nd", tb.frame[i], s)
     x = tb.c[i] + delta
     dc, ddc = tb.dc[i], tb.ddc[i]
     g = jnp.clip(1.0 - jnp.sum(delta * ddc, 1) / jnp.sum(dc * dc, 1), 0.25, 2.0)
-    tau_phase = 2 * np.pi * cfg.tau
-    v = dc * g[:, None] - delta / (tau_phase * jnp.maximum(1.0, umag)[:, None])
+    v = dc * g[:, None] - delta / (tau * jnp.maximum(1.0, umag))[:, None]
     if d > 2 and cfg.radial_floor > 0:  # B's radial coordinates: offsets over max(half-width, the floor) (module docstring)
         uvec = uvec * jnp.minimum(1.0, width / (cfg.radial_floor * tb.size))[:, None]
     rho = cfg.rho_base * uvec[:, 0]
