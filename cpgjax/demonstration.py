@@ -247,7 +247,11 @@ def _extract(x, rate, name, stage):
     thr = 2.0 * float(np.median(e_s)) + 0.05
     ok = np.flatnonzero(e_s < thr)
     t0 = int(ok[0]) if len(ok) else 0
-    near = 3.0 * float(np.median(e)) + 0.05
+    # A return's nearest sample can sit up to half a step from the reference: count that too, or a
+    # recording whose spatial recurrence is exact (pixel coordinates from a camera, which repeat
+    # exactly, median e 0) but whose samples fall at other phases each loop has no return at all.
+    step = float(np.median(np.linalg.norm(np.diff(y, axis=0), axis=1)))
+    near = 3.0 * float(np.median(e)) + 0.05 + 0.5 * step
     stage()
     cuts = _cut_loops(y, t0, p, near)
     loops = len(cuts) - 1

@@ -131,3 +131,18 @@ def test_a_quadruped_s_stride_is_its_whole_gait_cycle_not_half():
     x = np.tile(a, (5, 1))
     x = x + 0.005 * np.linalg.norm(a.max(0) - a.min(0)) * rng.standard_normal(x.shape)
     assert abs(dm.estimate_period(x) - len(a)) <= 1
+
+
+def test_a_camera_track_whose_pixels_repeat_exactly_still_has_its_loops():
+    """A real marker track (tests/data/imitator_track_20hz.npy: the shrunken imitation pipeline's
+    imitator filmed at 320x240, 20 frames/s, 4.5 loops of 3 s, the palm's centroid in half pixels).
+    Its spatial recurrence is exact (the pixels repeat: median 0), so the old return threshold
+    (0.05 standardised units over 3 x that median) was below the distance from the reference state
+    to the nearest sample of the next loop (0.07-0.08: the samples fall at other phases each loop)
+    and the extraction found no loop at all. A return may now sit half a median step further."""
+    x = np.load(os.path.join(os.path.dirname(__file__), "data", "imitator_track_20hz.npy"))
+    cf = dm.extract_cycle(dm.validate(x, "imitator video"), 20.0, "imitator video")
+    assert cf.loops >= 3
+    assert abs(cf.cycle.period - 3.0) < 0.03  # the CPG's period, within 1 %
+    loop = cyc.sample(cf.cycle, 256)
+    assert 15.0 < loop[:, 0].max() - loop[:, 0].min() < 25.0 and 17.0 < loop[:, 1].max() - loop[:, 1].min() < 27.0
