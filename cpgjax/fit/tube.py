@@ -93,7 +93,7 @@ class Tables(NamedTuple):
     size: float  # bounding-box diagonal of the cycle
     obstacles: jax.Array  # [M, K, D-1] bisector planes of the directional reach (margins.directional_obstacles)
     tau_in: jax.Array  # [M] the tube flow's decay time inside (rad of phase): tau, less where the band narrows fast (decay_times)
-    tau_out: jax.Array  # [M] the same outside (D > 2: every direction's)
+    tau_out: jax.Array  # [M] the same outside (D > 2: tau, in every direction)
 
 
 def base_phase(band: margins.Band, power: float) -> np.ndarray:
