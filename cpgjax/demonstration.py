@@ -35,6 +35,7 @@ from cpgjax.recording import Recording, load, read, validate  # noqa: F401 (re-e
 
 _REC_STARTS = 5000  # start samples a spatial-return median is taken over (evenly spread)
 _REC_SHIFTS = 320  # shifts per 0.85-1.15 lag window searched one by one (lags up to 1066); wider: a coarse grid, refined
+_MIN_STARTS = 0.35  # a lag's spatial returns are judged over at least this many starts per sample of lag (estimate_period)
 _MAX_PEAKS = 32  # autocorrelation peaks (shortest lags first) tried as the period
 _MAX_PERIOD_SAMPLES = 512  # decimate when a period has 2x this many samples or more, to 512-1023
 _HEAD_ROWS = 50_000  # rows the transient is searched in (after decimation)
@@ -126,13 +127,17 @@ def estimate_period(x: np.ndarray, name: str = "demo") -> float:
     if not len(peaks):
         raise InputError(f"{name}: no detectable period (the signal never repeats); record several full periods of a repeating motion")
     # Sub-harmonic peaks (P/2) do not return to the same place; multiples (2P) return no better than P.
+    # A lag is judged only over as many starts as 1.5 periods leave at the period itself (0.35 of it):
+    # a 3.5-loop camera track had 3 starts left at 3P, all at rest before the motion, and pixels that
+    # repeat exactly made their median 0.
+    peaks = peaks[t - np.ceil(1.15 * peaks) >= _MIN_STARTS * peaks]
+    if not len(peaks):
+        raise InputError(f"{name}: fewer than 1.5 periods recorded; record at least 1.5 (better 4+) loops")
     q = max(1, int(peaks[0] // _MAX_PERIOD_SAMPLES))
     yq = y[::q]
     stride = max(1, -(-len(yq) // _REC_STARTS))
     rec = [float(np.median(recurrence(yq, L / q, stride))) for L in peaks]
     best = min(rec)
-    if not np.isfinite(best):
-        raise InputError(f"{name}: fewer than 1.5 periods recorded; record at least 1.5 (better 4+) loops")
     return float(next(L for L, r in zip(peaks, rec) if r <= 1.5 * best + 0.05))
 
 

@@ -1,7 +1,7 @@
 """Real human demonstrations (iflow, MIT licence) as external cases."""
 import pytest
 
-from cpgjax import fit, report
+from cpgjax import demonstration, fit, report
 from cpgjax.errors import InputError
 from tests.conftest import iflow_demo
 
@@ -18,6 +18,17 @@ def test_iflow_planar(name, index):
 
 
 def test_iflow_too_short_is_a_clear_error():
-    # SShape holds about 1.2 loops: below the 1.5 periods a cycle estimate needs.
-    with pytest.raises(InputError, match="periods recorded"):
-        fit.fit(iflow_demo("SShape", 0), 100.0, name="SShape")
+    # SShape's first 100 samples hold 1.2 loops: below the 1.5 periods a cycle estimate needs.
+    with pytest.raises(InputError, match="fewer than 1.5 periods recorded"):
+        fit.fit(iflow_demo("SShape", 0)[:100], 100.0, name="SShape")
+
+
+def test_a_long_lag_judged_over_a_few_starts_does_not_outvote_the_period():
+    """SShape holds 2.4 loops of 83-84 samples. At twice the period only 12 of its 201 samples are left to judge
+    the path's return, and their median (0.03, standardised) beat the period's over 105 starts (0.11): the
+    period came out doubled and the recording was refused as 1.2 loops. A lag now counts only over as many
+    starts as 1.5 periods leave at the period itself (0.35 of the lag)."""
+    x = iflow_demo("SShape", 0)
+    assert demonstration.estimate_period(x, "SShape") == pytest.approx(83.0, abs=2)
+    cf = demonstration.extract_cycle(x, 100.0, "SShape")
+    assert cf.cycle.period == pytest.approx(0.84, abs=0.02) and cf.loops >= 1
