@@ -21,8 +21,15 @@ from cpgjax.marionette import puppet  # noqa: E402
 
 
 def _small_puppet(tmp_path):
+    """The puppet filmed at 320x240, its palm stickers sqrt(2) x as wide (the left one's mass kept), so each keeps
+    as many pixels as the detector's minimum needs: at half the width a sticker seen at an angle fell under it in
+    a quarter of the both-limbs mentor's frames, 1 % short of the tracker's limit."""
     xml = open(puppet.ASSET).read().replace('resolution="640 480"', 'resolution="320 240"')
-    assert 'resolution="320 240"' in xml
+    sticker = 'type="cylinder" size="0.016 0.0015"'
+    assert 'resolution="320 240"' in xml and xml.count(sticker) == 2
+    left_mass = 600.0 * np.pi * 0.016**2 * 0.003  # the default density (wood) times the sticker's volume
+    xml = xml.replace(f'<geom name="marker" {sticker}', f'<geom name="marker" mass="{left_mass:.6g}" {sticker}')
+    xml = xml.replace(sticker, 'type="cylinder" size="0.0226 0.0015"')
     p = tmp_path / "small.xml"
     p.write_text(xml)
     return str(p)
@@ -51,7 +58,7 @@ def test_shrunken_pipeline_end_to_end(tmp_path):
     cfg = pl.default_config(
         puppet=xml, colour_samples=5, progress=False,
         babble=bab.BabbleConfig(batch=4, trials=300), inverse_candidates=1, inverse_steps=1000, inverse_width=16,
-        motor_loops=4, fit_width=16, fit_steps=600, imitator_loops=4.5, basin_starts=2, basin_loops=2.0,
+        motor_loops=4, fit_width=16, fit_steps=1200, imitator_loops=4.5, basin_starts=2, basin_loops=2.0,
     )
     mcfg = mt.default_config(period=3.0, loops=3.5, lead_in=3.0, margin=4.0, max_size=40.0, probe=6)
     out = tmp_path / "out"
@@ -92,7 +99,7 @@ def test_shrunken_both_limbs_end_to_end(tmp_path):
     cfg = pl.default_config(
         puppet=xml, limbs="both", colour_samples=5, progress=False,
         babble=bab.BabbleConfig(batch=4, trials=300), inverse_candidates=1, inverse_steps=1000, inverse_width=16,
-        motor_loops=4, fit_width=16, fit_steps=600, imitator_loops=4.5, basin_starts=2, basin_loops=2.0,
+        motor_loops=4, fit_width=16, fit_steps=1200, imitator_loops=4.5, basin_starts=2, basin_loops=2.0,
     )
     mcfg = mt.default_config(period=3.0, loops=3.5, lead_in=3.0, margin=4.0, max_size=40.0, probe=6)
     out = tmp_path / "out"
