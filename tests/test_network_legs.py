@@ -1,4 +1,4 @@
-"""The network targets on learned shapes: four Laikago leg CPGs (width-16 maps, 300 steps), a mixed-dimension
+"""The network targets on learned shapes: four Laikago leg CPGs (width-16 maps, 1000 steps), a mixed-dimension
 network, and the two experiments' shrunken runs. Slow: the module fits five CPGs.
 
 Horizons and tolerances as in test_network.py (from build.py's defaults): phase differences relax at w

@@ -243,8 +243,10 @@ def format_entrainment(summary: dict) -> str:
 
 
 def quick(cfg):
-    """A shrunken config for smoke tests: small maps, short runs."""
-    fields = dict(width=16, steps=300)
+    """A shrunken config for smoke tests: small maps, short runs. 1000 training steps, not fewer: at 300 every
+    leg's first training missed its check, so each was trained again and refined (17-22 s a leg on 2 cores,
+    against 4-8 s at 800 or 1500 steps)."""
+    fields = dict(width=16, steps=1000)
     if isinstance(cfg, GaitConfig):
         fields.update(settle=3.0, hold=2.5, presets=("trot", "bound"), steps_per_period=100)
     else:
