@@ -137,8 +137,11 @@ def estimate_period(x: np.ndarray, name: str = "demo") -> float:
     yq = y[::q]
     stride = max(1, -(-len(yq) // _REC_STARTS))
     rec = [float(np.median(recurrence(yq, L / q, stride))) for L in peaks]
+    # The shortest lag whose return is as good as the best's but for noise: the noise floor is in every lag's
+    # median (r^2 ~ best^2 + mismatch^2), so what it does not explain, sqrt(r^2 - best^2), is held to 0.6 x
+    # best + 0.05. A margin on r itself (1.5 x best) grew with the floor past a quadruped's half-stride mismatch.
     best = min(rec)
-    return float(next(L for L, r in zip(peaks, rec) if r <= 1.5 * best + 0.05))
+    return float(next(L for L, r in zip(peaks, rec) if np.sqrt(max(r * r - best * best, 0.0)) <= 0.6 * best + 0.05))
 
 
 def _forward_mean(a, w):

@@ -133,6 +133,19 @@ def test_a_quadruped_s_stride_is_its_whole_gait_cycle_not_half():
     assert abs(dm.estimate_period(x) - len(a)) <= 1
 
 
+
+@pytest.mark.skipif(not os.path.exists(_LAIKAGO), reason="../shared/data/mocap/laikago_walk.npy absent")
+def test_the_whole_stride_under_a_noise_floor_that_covers_the_half_strides_mismatch():
+    """The peer suite's 12-D Laikago recordings (a start-up transient 30 % of the size off, 0.5 % noise) at 10
+    noise draws. Their noise floor (the whole stride's median return, ~0.9 standardised) made the old margin
+    (1.5 x the best + 0.05) wider than the half stride's mismatch, so 6 of the 10 were taken at half the stride.
+    What the noise does not explain, sqrt(r^2 - best^2), must now stay within 0.6 x the best + 0.05."""
+    from cpgjax.bench import demos
+
+    for seed in range(10):
+        d = demos.mocap_demo("laikago12d", _LAIKAGO, tuple(range(12)), seed)
+        assert abs(dm.estimate_period(d.x) - 21) <= 1, seed  # the clip: 21 samples at 16 Hz, 1.312 s
+
 def test_a_camera_track_whose_pixels_repeat_exactly_still_has_its_loops():
     """A real marker track (tests/data/imitator_track_20hz.npy: the shrunken imitation pipeline's
     imitator filmed at 320x240, 20 frames/s, 4.5 loops of 3 s, the palm's centroid in half pixels).
