@@ -48,7 +48,7 @@ def model_file(tmp_path_factory):
 
     so = io.StringIO()
     with contextlib.redirect_stdout(so):
-        rc = main(["fit", str(demo), "--out", str(out), "--rate", "100", "--steps", "400", "--width", "16"])
+        rc = main(["fit", str(demo), "--out", str(out), "--rate", "100", "--steps", "1200", "--width", "16"])
     assert rc == 0
     assert "period" in so.getvalue() and out.exists()
     return out

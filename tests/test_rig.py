@@ -193,7 +193,7 @@ def test_cpgjax_stream_over_the_rig_moves_the_puppet(tmp_path):
     demo = shapes.make_demo("ellipse", loops=4, period=3.0, noise=0.005, seed=3, scale=np.array([0.03, 0.06]),
                             offset=np.array([0.065, 0.12]))  # spool lengths (m) inside the left arm's range
     path = str(tmp_path / "spools.npz")
-    save(path, fit.fit(demo, 100.0, config=fit.default_config(width=16, steps=600)).model)
+    save(path, fit.fit(demo, 100.0, config=fit.default_config(width=16, steps=1200)).model)
     # The rig's physics runs at 1x wall time: alone (conftest), or a loaded host's other worker can starve it
     # (CI: it fell 1.19 s behind, and the release was still unread at the check below).
     with alone(), Rig(_cfg(time_factor=1.0, calibration_out=str(tmp_path / "servos.toml"))) as r:
