@@ -73,14 +73,16 @@ def _sq(v):
     return np.einsum("ij,ij->i", v, v)
 
 
-def recurrence(y, lag, stride=1):
+def recurrence(y, lag, stride=1, segments=False):
     """Per start t (every ``stride``-th sample): the distance from y(t) to the path between 0.85 and 1.15 lags later.
 
     Spatial, so loops drawn at different speeds still count as returns. Windows wider than ``_REC_SHIFTS``
     shifts are searched on a coarse grid of shifts, then at every shift within one grid step of each start's
-    best (exact where the distance has one minimum per grid step)."""
+    best (exact where the distance has one minimum per grid step). ``segments``: to the polyline through the
+    samples, not to the samples (window of ``_REC_SHIFTS`` shifts or less): a period that is no whole number of
+    samples then returns as closely as its multiples do."""
     lo, hi = int(np.floor(0.85 * lag)), int(np.ceil(1.15 * lag))
-    n = len(y) - hi
+    n = len(y) - hi - (1 if segments else 0)
     if n < 1:
         return np.array([np.inf])
     y0 = y[:n:stride]
@@ -90,6 +92,10 @@ def recurrence(y, lag, stride=1):
     for s in range(lo, hi + 1, step):
         ds = _sq(y[s : s + n : stride] - y0)
         if step == 1:
+            if segments:  # the segment to the next sample: the foot of the perpendicular, clipped to it
+                ab = y[s + 1 : s + 1 + n : stride] - y[s : s + n : stride]
+                u = np.clip(np.einsum("ij,ij->i", y0 - y[s : s + n : stride], ab) / np.maximum(_sq(ab), 1e-300), 0.0, 1.0)
+                ds = _sq(y[s : s + n : stride] + u[:, None] * ab - y0)
             d = np.minimum(d, ds)
             continue
         better = ds < d
@@ -136,7 +142,7 @@ def estimate_period(x: np.ndarray, name: str = "demo") -> float:
     q = max(1, int(peaks[0] // _MAX_PERIOD_SAMPLES))
     yq = y[::q]
     stride = max(1, -(-len(yq) // _REC_STARTS))
-    rec = [float(np.median(recurrence(yq, L / q, stride))) for L in peaks]
+    rec = [float(np.median(recurrence(yq, L / q, stride, segments=True))) for L in peaks]
     # The shortest lag whose return is as good as the best's but for noise: the noise floor is in every lag's
     # median (r^2 ~ best^2 + mismatch^2), so what it does not explain, sqrt(r^2 - best^2), is held to 0.6 x
     # best + 0.05. A margin on r itself (1.5 x best) grew with the floor past a quadruped's half-stride mismatch.

@@ -146,6 +146,22 @@ def test_the_whole_stride_under_a_noise_floor_that_covers_the_half_strides_misma
         d = demos.mocap_demo("laikago12d", _LAIKAGO, tuple(range(12)), seed)
         assert abs(dm.estimate_period(d.x) - 21) <= 1, seed  # the clip: 21 samples at 16 Hz, 1.312 s
 
+
+@pytest.mark.parametrize("per_period", [20.5, 40.25, 60.3, 60.5, 121.5])
+def test_a_period_that_is_no_whole_number_of_samples_is_not_taken_at_its_multiple(per_period):
+    """A clean track in half or whole pixels whose period falls between samples: at the period the nearest
+    sample of the next loop sits up to half a step from where the path returns, while at two periods
+    (60.5 samples: 121) it returns exactly, so returns to the samples took two periods at 62 of 144 such
+    tracks (8 periods of 20.5-121.5 samples, 3.5-6 loops, radii 10-40 px, half or whole pixels; 71 before the
+    starts rule). Returns are now measured to the polyline through the samples: 0 of the 144."""
+    for loops in (3.5, 6.0):
+        for radius in (10.0, 40.0):
+            for pixel in (0.5, 1.0):
+                ph = 2 * np.pi * np.arange(int(loops * per_period)) / per_period
+                x = np.stack([radius * (np.cos(ph) + 0.3 * np.cos(2 * ph)), 0.8 * radius * np.sin(ph)], 1) + 100.0
+                x = np.round(x / pixel) * pixel
+                assert abs(dm.estimate_period(x) - per_period) <= 1.0, (loops, radius, pixel)
+
 def test_a_camera_track_whose_pixels_repeat_exactly_still_has_its_loops():
     """A real marker track (tests/data/imitator_track_20hz.npy: the shrunken imitation pipeline's
     imitator filmed at 320x240, 20 frames/s, 4.5 loops of 3 s, the palm's centroid in half pixels).
