@@ -142,12 +142,19 @@ def estimate_period(x: np.ndarray, name: str = "demo") -> float:
     q = max(1, int(peaks[0] // _MAX_PERIOD_SAMPLES))
     yq = y[::q]
     stride = max(1, -(-len(yq) // _REC_STARTS))
-    rec = [float(np.median(recurrence(yq, L / q, stride, segments=True))) for L in peaks]
     # The shortest lag whose return is as good as the best's but for noise: the noise floor is in every lag's
     # median (r^2 ~ best^2 + mismatch^2), so what it does not explain, sqrt(r^2 - best^2), is held to 0.6 x
     # best + 0.05. A margin on r itself (1.5 x best) grew with the floor past a quadruped's half-stride mismatch.
-    best = min(rec)
-    return float(next(L for L, r in zip(peaks, rec) if np.sqrt(max(r * r - best * best, 0.0)) <= 0.6 * best + 0.05))
+    def shortest(segments):
+        rec = [float(np.median(recurrence(yq, L / q, stride, segments))) for L in peaks]
+        best = min(rec)
+        return next(L for L, r in zip(peaks, rec) if np.sqrt(max(r * r - best * best, 0.0)) <= 0.6 * best + 0.05)
+
+    # Returns to the samples first; where they pass over the shortest lag, to the polyline through them: at a
+    # period that is no whole number of samples the nearest sample sits up to half a step from the return,
+    # and a multiple of the period can return exactly (clean pixel tracks).
+    first = shortest(False)
+    return float(first if first == peaks[0] else shortest(True))
 
 
 def _forward_mean(a, w):
