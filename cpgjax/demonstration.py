@@ -148,7 +148,8 @@ def estimate_period(x: np.ndarray, name: str = "demo") -> float:
     def shortest(segments):
         rec = [float(np.median(recurrence(yq, L / q, stride, segments))) for L in peaks]
         best = min(rec)
-        return next(L for L, r in zip(peaks, rec) if np.sqrt(max(r * r - best * best, 0.0)) <= 0.6 * best + 0.05)
+        ok = [L for L, r in zip(peaks, rec) if np.sqrt(max(r * r - best * best, 0.0)) <= 0.6 * best + 0.05]
+        return ok[0] if ok else peaks[0]  # none: a lag of a sample or two left no segment to return to
 
     # Returns to the samples first; where they pass over the shortest lag, to the polyline through them: at a
     # period that is no whole number of samples the nearest sample sits up to half a step from the return,
