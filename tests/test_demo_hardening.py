@@ -37,11 +37,11 @@ def _count_work(monkeypatch):
         work["fit"].append(len(phase))
         return fit_fourier(phase, values, **kw)
 
-    def counted_rec(y, lag, stride=1):
+    def counted_rec(y, lag, stride=1, segments=False):
         lo, hi = int(np.floor(0.85 * lag)), int(np.ceil(1.15 * lag))
         shifts = min(hi - lo + 1, dm._REC_SHIFTS + 2 * (-(-(hi - lo + 1) // dm._REC_SHIFTS)))
-        work["rec"].append(len(range(0, max(len(y) - hi, 0), stride)) * shifts)
-        return recurrence(y, lag, stride)
+        work["rec"].append(len(range(0, max(len(y) - hi, 0), stride)) * shifts * (2 if segments else 1))  # a segment: two samples' work
+        return recurrence(y, lag, stride, segments)
 
     monkeypatch.setattr(dm.cyc, "fit_fourier", counted_fit)
     monkeypatch.setattr(dm, "recurrence", counted_rec)
