@@ -23,7 +23,7 @@ from cpgjax.marionette import puppet  # noqa: E402
 def _small_puppet(tmp_path):
     """The puppet filmed at 320x240, its palm stickers sqrt(2) x as wide (the left one's mass kept), so each keeps
     as many pixels as the detector's minimum needs: at half the width a sticker seen at an angle fell under it in
-    a quarter of the both-limbs mentor's frames, 1 % short of the tracker's limit."""
+    21-23 % of the both-limbs mentor's frames, against the tracker's limit of 25 % (26-27 % with coarser facets)."""
     xml = open(puppet.ASSET).read().replace('resolution="640 480"', 'resolution="320 240"')
     sticker = 'type="cylinder" size="0.016 0.0015"'
     assert 'resolution="320 240"' in xml and xml.count(sticker) == 2

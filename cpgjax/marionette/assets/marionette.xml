@@ -14,10 +14,7 @@
   <visual>
     <global offwidth="640" offheight="480"/>
     <headlight ambient="0.35 0.35 0.35" diffuse="0.5 0.5 0.5" specular="0 0 0"/>
-    <!-- Capsules and spheres in 16 slices x 8 stacks (MuJoCo's default 28 x 16): on a CPU
-         renderer (OSMesa/EGL llvmpipe) a frame is tessellation-bound, and this draws it
-         ~3 x as fast with edges within a pixel of the finer mesh. -->
-    <quality shadowsize="0" numslices="16" numstacks="8"/>
+    <quality shadowsize="0"/>
   </visual>
 
   <default>
