@@ -54,6 +54,45 @@ def test_detect_reports_not_found_when_hidden():
     assert detect(_scene(rng, (200, 200), radius=2.0), RED) is None
 
 
+def _rule(img, det):
+    """The module docstring's rule, written plainly over [H * W, 3] pixels (the oracle for the fast planes)."""
+    flat = img.reshape(-1, 3).astype(np.float32)
+    colour = (lambda x: x) if det.space == "rgb" else (lambda x: x / np.maximum(x.sum(1, keepdims=True), 1.0))
+    dist = np.sum((colour(flat) - colour(np.float32(det.prototype)[None])) ** 2, axis=1)
+    if det.space == "chroma":
+        dist[flat.sum(1) < det.min_brightness] = np.inf
+    kth = np.sort(dist)[min(det.top, dist.size) - 1]
+    if np.count_nonzero(dist <= min(kth, det.max_distance**2)) < det.min_pixels:
+        return None
+    idx = np.flatnonzero(dist <= (det.max_distance**2 if det.position == "centroid" else min(kth, det.max_distance**2)))
+    rows, cols = np.divmod(idx, img.shape[1])
+    return (cols.mean(), rows.mean()) if det.position == "centroid" else (np.median(cols), np.median(rows))
+
+
+def test_detect_follows_its_rule_on_ties_shade_dark_pixels_and_slivers():
+    """Flat-coloured markers (every pixel tied with the 100th), a marker half in shade, dark pixels, slivers
+    just under and over ``min_pixels``, strided (BGR-reversed) frames: the same answer as the rule."""
+    rng = np.random.default_rng(7)
+    dets = [Detector(RED), Detector(RED, position="centroid"), Detector(RED, space="rgb", max_distance=40.0),
+            Detector(RED, top=20, position="centroid"), Detector(RED, min_brightness=200.0)]
+    found = 0
+    for i in range(30):
+        centre = rng.uniform([20, 20], [300, 220])
+        img = _scene(rng, centre, radius=[1.5, 3.0, 6.5, 12.0][i % 4], shape=(240, 320))
+        if i % 3 == 0:
+            img[img[..., 0] > 150] = RED.astype(np.uint8)  # flat: ties at the k-th candidate
+        if i % 5 == 1:
+            img[: int(centre[1])] //= 3  # shade (and dark pixels) down to the marker's middle
+        frame = img[:, :, ::-1][:, :, ::-1] if i % 2 else img  # a strided view too
+        for det in dets:
+            want, got = _rule(frame, det), detect(frame, det)
+            assert (want is None) == (got is None), (i, det)
+            if want is not None:
+                found += 1
+                assert got == pytest.approx(want, abs=1e-9), (i, det)
+    assert 0.3 * 30 * len(dets) < found < 30 * len(dets)  # both answers were met
+
+
 def test_detect_rejects_bad_frames():
     with pytest.raises(InputError):
         detect(np.zeros((10, 10)), RED)

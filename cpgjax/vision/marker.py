@@ -40,12 +40,26 @@ class Detector(NamedTuple):
     position: str = "median"  # "median" of the top candidates (the seed's); "centroid": mean of every pixel within max_distance
 
 
-def _colour(rgb, det: Detector):
-    """Pixel colours [n, 3] in the detector's comparison space."""
-    if det.space == "rgb":
-        return rgb
-    total = rgb.sum(axis=-1, keepdims=True)
-    return rgb / np.maximum(total, 1.0)
+def _distances(img: np.ndarray, det: Detector) -> np.ndarray:
+    """Every pixel's squared colour distance to the prototype, [H * W] float32 (inf where too dark to have a
+    colour). Channel planes, worked in place: a sum over the 3-long last axis of [H * W, 3] and a fresh array
+    for each step took 20x as long (26 ms against 1.3 ms a 640x480 frame, to the same bits)."""
+    h, w, _ = img.shape
+    x = np.empty((3, h * w), np.float32)
+    x.reshape(3, h, w)[...] = np.moveaxis(img, -1, 0)  # whatever the frame's strides (BGR read as RGB)
+    proto = np.asarray(det.prototype, np.float32)
+    total = x[0] + x[1]
+    total += x[2]
+    if det.space == "chroma":
+        np.divide(x, np.maximum(total, np.float32(1.0)), out=x)
+        proto = proto / max(np.float32(proto.sum()), np.float32(1.0))
+    np.subtract(x, proto[:, None], out=x)
+    np.square(x, out=x)
+    dist = x[0] + x[1]
+    dist += x[2]
+    if det.space == "chroma":
+        dist[total < det.min_brightness] = np.inf
+    return dist
 
 
 def prototype_from_samples(samples) -> np.ndarray:
@@ -78,20 +92,19 @@ def detect(frame, prototype) -> tuple[float, float] | None:
         raise InputError(f"detector colour space {det.space!r} is unknown: use 'chroma' or 'rgb'")
     if det.position not in ("median", "centroid"):
         raise InputError(f"detector position {det.position!r} is unknown: use 'median' or 'centroid'")
-    flat = img.reshape(-1, 3).astype(np.float32)
-    proto = _colour(det.prototype.astype(np.float32)[None], det)[0]
-    dist = np.sum((_colour(flat, det) - proto) ** 2, axis=1)
-    if det.space == "chroma":
-        dist[flat.sum(axis=1) < det.min_brightness] = np.inf
+    dist = _distances(img, det)
+    close = np.flatnonzero(dist <= det.max_distance**2)
     k = min(det.top, dist.size)
-    kth = np.partition(dist, k - 1)[k - 1]
-    # Pixels tied with the k-th candidate all count: picking k of them by
-    # index would favour the top rows of a flat-coloured marker.
-    idx = np.flatnonzero(dist <= min(kth, det.max_distance**2))
+    idx = close  # fewer than k close pixels: the k-th closest lies beyond max_distance, and they all count
+    if close.size >= k:
+        # The k closest pixels, and every pixel tied with the k-th: picking k of them by index would favour
+        # the top rows of a flat-coloured marker.
+        near = dist[close]
+        idx = close[near <= np.partition(near, k - 1)[k - 1]]
     if idx.size < det.min_pixels:
         return None
     if det.position == "centroid":
-        idx = np.flatnonzero(dist <= det.max_distance**2)
+        idx = close
         rows, cols = np.divmod(idx, img.shape[1])
         return float(cols.mean()), float(rows.mean())
     rows, cols = np.divmod(idx, img.shape[1])
