@@ -319,45 +319,16 @@ def test_a_marker_hidden_past_its_timeout_stops_safely(tmp_path):
     assert code == 1 and "marker not seen for 1.5 s" in line and "ramped to rest and released 2 servo(s)" in line, line
 
 
-@pytest.mark.slow
-def test_a_short_path_is_swept_the_inverse_saved_and_reprojected_on_the_rig(tmp_path):
-    """A small ellipse beside where seed 2's random start puts the palm (a start with both strings
-    taut: the picture answers every move), at 4x: Table I to the end, then the inverse model (the
-    file `cpgjax imitate` loads) commanded along the path, as the camera sees it."""
-    from cpgjax.hardware import calibration as calib
-    from cpgjax.hardware.cli import open_port  # pyserial with it
-    from cpgjax.hardware.stream_stop import Stop
-    from cpgjax.imitation import inverse
-    from cpgjax.live import servos as sv
-    import cv2  # OpenCV reads the preview back
+def test_a_shape_path_is_placed_at_its_centre_with_its_longer_side():
+    """``--path ellipse --size 8 --centre U,V`` (the babbling of `cpgjax demo --rig` and its test babble a
+    recorded path's file instead): the shape's box is centred there, its longer side that size."""
+    from cpgjax.live import babble
 
-    out = str(tmp_path / "run")
-    with _rig(time_factor=4.0) as r:
-        cal = calib.load(r.calibration_path)
-        low, high = sv.joint_limits(cal)
-        c0 = tr.make(bab.BabbleConfig(), np.zeros((3, 2)), low, high, 2).c0
-        with open_port(r.pty_path, 115200) as port:
-            s = sv.Servos(cal, port, Stop())
-            s.start()
-            s.move(c0)
-            time.sleep(1.0)
-            u, v = r.marker_uv()
-            s.release()
-        p = _spawn(r, "--out", out, "--quiet", "--seed", "2", "--path", "ellipse", "--size", "8", "--centre", f"{u - 4:.1f},{v - 3:.1f}",
-                    "--trials", "200", "--inverse-steps", "800", "--settle-window", "0.2", "--settle-dead", "0.2",
-                    "--camera-timeout", "10")
-        code, line = _ended(p, 150)
-    assert code == 0 and line.startswith("cpgjax: babble done: path swept in"), line
-    rep = json.load(open(os.path.join(out, "report.json")))
-    assert rep["swept"] and rep["reprojection_points"] >= 5 and rep["reprojection_px"] < 1.0, rep
-    inv = inverse.load_inverse(os.path.join(out, "inverse.npz"))
-    cmds = bab.predict(inv, np.asarray(record.read(out).header["path"]))
-    assert cmds.shape[1] == 2 and np.all(np.isfinite(cmds))
-    recs = record.read(out).records
-    assert sum(x["kind"] == "reproject" for x in recs) == rep["reprojection_points"]
-    cap = cv2.VideoCapture(os.path.join(out, "preview-1.avi"))
-    ok, frame = cap.read()
-    assert ok and frame.shape == (480, 640, 3) and cap.get(cv2.CAP_PROP_FRAME_COUNT) > 50
+    for shape, size, centre in (("ellipse", 8.0, (300.5, 210.0)), ("heart", 30.0, (100.0, 400.0))):
+        pts = babble.visual_path(shape, centre, size)
+        lo, hi = pts.min(0), pts.max(0)
+        assert pts.ndim == 2 and pts.shape[1] == 2 and np.all(np.isfinite(pts))
+        assert np.allclose((lo + hi) / 2, centre, atol=0.05 * size) and max(hi - lo) == pytest.approx(size, rel=0.02), (shape, lo, hi)
 
 
 def test_the_servo_side_on_a_dynamixel_bus_moves_holds_rests_and_releases():

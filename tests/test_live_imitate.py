@@ -243,7 +243,7 @@ def rig_demo(tmp_path_factory):
 
 
 @pytest.mark.slow
-@pytest.mark.xdist_group("rig")  # one worker builds the rig demo for both
+@pytest.mark.xdist_group("rig")  # one worker builds the rig demo for all three
 def test_demo_rig_shrunk_runs_the_whole_real_robot_path_and_reports_the_imitator_against_the_mentor(rig_demo):
     """Babbling over the pty and the MJPEG stream, imitate --inverse, the CPG streamed over the pty while
     the rig's stream is filmed: the outputs `cpgjax demo` writes, and the imitator's loop near the mentor's."""
@@ -265,7 +265,30 @@ def test_demo_rig_shrunk_runs_the_whole_real_robot_path_and_reports_the_imitator
 
 
 @pytest.mark.slow
-@pytest.mark.xdist_group("rig")  # one worker builds the rig demo for both
+@pytest.mark.xdist_group("rig")  # one worker builds the rig demo for all three
+def test_the_rig_demos_babbling_swept_its_path_saved_the_inverse_and_reprojected_it(rig_demo):
+    """`cpgjax babble` on the rig at 4x, as the demo ran it (a process of its own over the pty and the MJPEG
+    stream): Table I to the end, then the inverse model (the file `cpgjax imitate` loads) commanded along the
+    path, as the camera sees it, and the preview it filmed."""
+    import cv2  # OpenCV reads the preview back
+    from cpgjax.imitation import babbling as bab
+    from cpgjax.imitation import inverse
+    from cpgjax.live import record
+
+    out = os.path.join(rig_demo[0], "babble")
+    rep = json.load(open(os.path.join(out, "report.json")))
+    assert rep["swept"] and rep["exit_status"] == 0 and rep["reprojection_points"] >= 5 and rep["reprojection_px"] < 1.0, rep
+    log = record.read(out)
+    cmds = bab.predict(inverse.load_inverse(os.path.join(out, "inverse.npz")), np.asarray(log.header["path"]))
+    assert cmds.shape[1] == 2 and np.all(np.isfinite(cmds))
+    assert sum(x["kind"] == "reproject" for x in log.records) == rep["reprojection_points"]
+    cap = cv2.VideoCapture(os.path.join(out, "preview-1.avi"))
+    ok, frame = cap.read()
+    assert ok and frame.shape == (480, 640, 3) and cap.get(cv2.CAP_PROP_FRAME_COUNT) > 50
+
+
+@pytest.mark.slow
+@pytest.mark.xdist_group("rig")  # one worker builds the rig demo for all three
 def test_a_camera_dropped_while_the_cpg_plays_ends_the_record_in_one_line_and_the_servos_rest(rig_demo, tmp_path):
     import subprocess
     import sys
