@@ -234,8 +234,8 @@ def test_cli_refuses_bad_outputs_and_arguments(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_quick_suite_end_to_end(tmp_path):
-    """`cpgjax bench peers --quick`: every file written, every method recorded (a number or a refusal), the report
-    built from results.json. About 2 minutes on 2 CPU cores."""
+    """`cpgjax bench peers --quick`: every file written, every method recorded (a number or a refusal; Van der Pol
+    on heart only), the report built from results.json. About 2 minutes on 2 CPU cores."""
     pytest.importorskip("pydmps")
     pytest.importorskip("similaritymeasures")
     out = tmp_path / "out"
@@ -252,6 +252,7 @@ def test_quick_suite_end_to_end(tmp_path):
     heart = res["demos"][0]["methods"]
     assert heart["cpgjax_hopf"]["nrmse"] < 0.005 and heart["cpgjax_hopf"]["recovery"]["all_returned"]
     assert "cpgjax_vdp" in heart and heart["cpgjax_hopf"]["extra"]["basin"]["converged_fraction"] > 0.9
+    assert res["settings"]["vdp_demos"] == ["heart"] and not any("cpgjax_vdp" in d["methods"] for d in res["demos"][1:])
     assert heart["cpgjax_hopf"]["extra"]["same_reference"]  # fit.fit's cycle is the one everybody is judged by
     for k in ("dmp_50", "dmp_100", "dmp_200"):
         assert heart[k]["recovery"]["all_returned"]  # a clocked DMP returns to its trajectory

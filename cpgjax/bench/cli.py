@@ -25,7 +25,8 @@ def register(subparsers):
     q.add_argument("demos", nargs="*", metavar="DEMO", help="extra demos: .npy or .csv [T, D] (a time column is read as such)")
     q.add_argument("--out", default=DEFAULT_OUT, metavar="DIR", help=f"output folder (default {DEFAULT_OUT}; made if missing)")
     q.add_argument("--quick", action="store_true", help="3 demos of the suite (heart, IShape0, walk2d; shapes stand in "
-                                                         "where data are absent): a few minutes")
+                                                         "where data are absent), the Van der Pol base on heart only, "
+                                                         "smaller basin sweeps: a few minutes")
     q.add_argument("--no-suite", action="store_true", help="run the DEMO files only")
     q.add_argument("--rate", type=option_type("--rate", positive("--rate")), default=100.0, help="sample rate of DEMO files without a time column (Hz, default 100)")
     q.add_argument("--data", default=None, metavar="DIR", help="folder holding iflow/ and mocap/ (default $CPGJAX_DATA or ../shared/data)")
@@ -57,7 +58,7 @@ def run_peers(args) -> int:
                        + ([f"--out {shlex.quote(args.out)}"] if args.out != DEFAULT_OUT else [])
                        + ([f"--seed {args.seed}"] if args.seed else []) + [shlex.quote(p) for p in args.demos])
     res = peers.run(demos, args.out, seed=args.seed, figures=not args.no_figures, progress=not args.no_progress,
-                    notes=notes, command=command, grid=grid)
+                    notes=notes, command=command, grid=grid, vdp=peers.QUICK_VDP if args.quick else peers.VDP_DEMOS)
     n = len(res["demos"])
     print(f"{n} demo(s), {sum(len(d['methods']) for d in res['demos'])} runs in {res['wall_seconds']:.0f} s: "
           f"{args.out}/report.md, {args.out}/results.json" + ("" if args.no_figures else f", {args.out}/figures/"))

@@ -28,6 +28,7 @@ MOCAP_LOOPS = 5
 MOCAP_NOISE = 0.005
 QUICK = ("heart", "IShape0", "walk2d")
 QUICK_FALLBACK = ("heart", "star", "teardrop")
+QUICK_VDP = ("heart",)  # ``--quick`` runs the Van der Pol base on its first demo only (two fits fewer: ~30 s on 2 cores)
 
 
 class Demo(NamedTuple):

@@ -36,7 +36,7 @@ from cpgjax import demonstration, files, fit
 from cpgjax.bench import afo, metrics
 from cpgjax.bench import plots as bench_plots
 from cpgjax.bench import report as bench_report
-from cpgjax.bench.demos import Demo, data_dir, suite, user_demo  # noqa: F401  (the last three: re-exported)
+from cpgjax.bench.demos import QUICK_VDP, Demo, data_dir, suite, user_demo  # noqa: F401  (the last four: re-exported)
 from cpgjax.bench.reproduce import (AFO_LABEL, AFO_SIZES, BASIN_GRID, BASIN_METHOD, DMP_BFS, Method, Reproduction,
                                     basin_starts, methods, reproduce)
 from cpgjax.cli_args import dump_json
@@ -224,7 +224,7 @@ def run(demos: list[Demo], out: str, *, seed: int = 0, figures: bool = True, pro
     work = plan(demos, vdp)
     t_start = time.perf_counter()
     results = {"command": command, "created": datetime.datetime.now().isoformat(timespec="seconds"),
-               "machine": machine(), "settings": settings(grid), "notes": list(notes or []), "demos": []}
+               "machine": machine(), "settings": settings(grid, vdp), "notes": list(notes or []), "demos": []}
     total = sum(len(ms) for _, ms in work)
     with tqdm(total=total, desc="bench peers", unit="run", file=sys.stderr, disable=not progress, dynamic_ncols=True) as bar:
         for demo, ms in work:
@@ -245,8 +245,8 @@ def write(paths: dict, results: dict) -> None:
     files.write_text(paths["report"], bench_report.render(results))
 
 
-def settings(grid: int = BASIN_GRID) -> dict:
+def settings(grid: int = BASIN_GRID, vdp: tuple = VDP_DEMOS) -> dict:
     return {"methods": {m.key: m.label for m in methods()}, "afo_label": AFO_LABEL, "afo_config": afo.AFOConfig()._asdict(),
-            "dmp_bfs": list(DMP_BFS), "afo_sizes": list(AFO_SIZES), "vdp_demos": list(VDP_DEMOS), "magnitudes": list(MAGNITUDES), "horizon_periods": HORIZON,
+            "dmp_bfs": list(DMP_BFS), "afo_sizes": list(AFO_SIZES), "vdp_demos": list(vdp), "magnitudes": list(MAGNITUDES), "horizon_periods": HORIZON,
             "tol": TOL, "hold_periods": HOLD, "basin_grid": grid, "basin_starts": basin_starts(grid),
             "basin_method": BASIN_METHOD}
