@@ -236,6 +236,58 @@ def test_refinement_schedule_is_optax_warmup_cosine():
     assert fit.refine_lengths(fit.default_config(refine_short=0)) == (0, 450)
 
 
+def test_the_training_program_is_adam_over_the_same_batches_in_stretches():
+    """TrainProgram draws step t + 1's batch beside step t's gradient and runs in stretches of steps
+    that the training and each polish half share: the maps are those of optax.adam at the
+    warm-up-cosine schedule over batches drawn one per step, to the bit (2-D, where nothing else
+    differs), in one stretch or several; a tube with more than its centre line moved is refused."""
+    import jax
+    import optax
+
+    from cpgjax.fit import pipeline
+    from cpgjax.fit.training import TrainProgram, chunk_length, polish_config, schedule, tube_loss
+    from cpgjax.maps import mlp
+
+    cfg = fit.default_config(width=8, steps=120, batch=64, polish_steps=80)
+    assert chunk_length(cfg) == 120  # gcd(120, 40) = 40 < MIN_CHUNK: the training's own steps
+    assert chunk_length(cfg._replace(steps=3000, polish_steps=1000)) == 500
+    assert chunk_length(cfg._replace(steps=3000, polish_above=0.0)) == 3000
+    from cpgjax import demonstration
+
+    cf = demonstration.extract_cycle(shapes.make_demo("bean", loops=3, seed=1), 100.0)
+    pr = pipeline.prepare(cf.cycle, cfg, "bean").problem
+    k1, k2, kd = jax.random.split(jax.random.PRNGKey(3), 3)
+    maps = {"forward": mlp.init(k1, 2, 2, cfg.width), "backward": mlp.init(k2, 2, 2, cfg.width)}
+
+    tx = optax.adam(optax.warmup_cosine_decay_schedule(0.0, cfg.lr, cfg.steps // 10, cfg.steps, cfg.lr * 0.01))
+
+    @jax.jit
+    def plain(mp, key):
+        def body(carry, k):
+            mp, st = carry
+            batch = fit.sample(k, pr.tb, cfg.batch, cfg, pr.base_radius)
+            loss, g = jax.value_and_grad(lambda m: tube_loss(pr, cfg, m, batch))(mp)
+            u, st = tx.update(g, st, mp)
+            return (optax.apply_updates(mp, u), st), loss
+
+        (mp, _), losses = jax.lax.scan(body, (mp, tx.init(mp)), jax.random.split(key, cfg.steps))
+        return mp, losses
+
+    ref, losses = plain(maps, kd)
+    leaves = lambda m: [np.asarray(a) for a in jax.tree_util.tree_leaves(m)]  # noqa: E731
+    for chunk in (None, 40):
+        out, loss = TrainProgram(pr, cfg, chunk)(maps, kd)
+        for a, b in zip(leaves(out), leaves(ref)):
+            np.testing.assert_array_equal(a, b)
+        assert np.isclose(float(loss), float(np.mean(np.asarray(losses)[-100:])), rtol=1e-6)
+    # The polish's halves run on the same program, at their own schedule.
+    half = polish_config(cfg)
+    lr = np.asarray(schedule(half))
+    assert len(lr) == 40 and lr[0] == 0.0 and np.isclose(lr.max(), cfg.polish_lr, rtol=0.05)
+    with pytest.raises(ValueError, match="centre line"):
+        TrainProgram(pr, cfg)(maps, kd, pr.tb._replace(w_in=pr.tb.w_in * 2))
+
+
 def test_the_polish_moves_the_tube_against_the_learned_cycles_offset():
     """learned_offset is the normal part of the offset from the tube's centre to the learned cycle
     (a cycle 1 % wider: 1 % outward everywhere; the same cycle started later in phase: none), and

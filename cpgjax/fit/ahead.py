@@ -1,33 +1,46 @@
-"""Compile ahead: what every fit runs after training, and the polish's training, compiled on a
-background thread while the maps train (2 cores: training leaves one mostly idle)."""
+"""Compile ahead: what every fit runs after training, compiled on a background thread while the
+maps train."""
 from __future__ import annotations
 
 import threading
 
 import jax
-
 from cpgjax import basin, orbit, report
 from cpgjax.fit.config import FitConfig
-from cpgjax.fit.training import polish_config, train_program
 from cpgjax.fit.tube import Problem
 from cpgjax.maps import mlp
+
+
+def warm_init(d: int, width: int) -> threading.Thread:
+    """Compile the maps' initialisation (``mlp.init`` for a ``d`` -> ``d`` map of ``width`` units,
+    ~1 s) on a thread of its own, to run beside the fit's preparation (NumPy); join it before
+    training. An optimisation only: whatever fails here compiles again where it is needed."""
+
+    def run():
+        try:
+            mlp.init(jax.random.PRNGKey(0), d, d, width)
+        except Exception:  # noqa: BLE001
+            pass
+
+    t = threading.Thread(target=run, name="cpgjax-fit-init", daemon=True)
+    t.start()
+    return t
 
 
 class CompileAhead:
     """Compiles, on a background thread, what every fit runs after training, for a stand-in CPG
     with the fitted one's structure (untrained maps): the period's rollout, then the recovery
-    check's sweep, then (where polish is on) the polish's training loop, which few fits run but
-    which is small (~1.5 s of one core at 8-D, beside a training of 5-10 s). ``wait(piece)``
-    blocks only until that piece is compiled. The refinement
-    program is not among them: few fits need it, and compiling it beside the training slowed
-    every fit by seconds on 2 cores. An optimisation only: whatever fails here compiles later,
+    check's sweep. ``wait(piece)`` blocks only until that piece is compiled. The polish trains with
+    the training's own program (``cpgjax.fit.training.TrainProgram``), so it compiles nothing. The
+    refinement program is not among them: few fits need it, and compiling it beside the training
+    slowed every fit by seconds on 2 cores. An optimisation only: whatever fails here compiles later,
     where it is needed. A context manager: leaving it closes it (a process must not exit while
     the thread is inside XLA)."""
 
-    PIECES = ("period", "check", "polish")
+    PIECES = ("period", "check")
 
     def __init__(self, pr: Problem, cfg: FitConfig, make_model):
-        self.pr, self.cfg, self.stand_in, self.polish = pr, cfg, None, None
+        self.pr, self.cfg, self.stand_in = pr, cfg, None
         self._make_model = make_model  # (maps, omega, meta) -> Model, as the fit builds its own
         self._done = {p: threading.Event() for p in self.PIECES}
         self._cancel = threading.Event()
@@ -45,9 +58,6 @@ class CompileAhead:
                 m = orbit.normalised(self.stand_in)
                 basin.warm_up(m, self.cfg.refine_check, **report.RECOVERY_SWEEP, duration=3 * m.period)
                 self._done["check"].set()
-            if self.cfg.polish_above > 0 and self.cfg.polish_steps > 1 and not self._cancel.is_set():
-                run = train_program(self.pr, polish_config(self.cfg))
-                self.polish = run.lower(self.maps, jax.random.PRNGKey(0), self.pr.tb).compile()  # (maps, key, tables) -> (maps, loss)
         except Exception:  # noqa: BLE001 - compiled again where it is needed
             pass
         finally:

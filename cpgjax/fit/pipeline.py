@@ -11,7 +11,7 @@ from cpgjax import cycle as cyc
 from cpgjax import demonstration, margins, oscillators, proximity, rounding
 from cpgjax.errors import InputError
 from cpgjax.fit.acceptance import CheckRecord, checked
-from cpgjax.fit.ahead import CompileAhead
+from cpgjax.fit.ahead import CompileAhead, warm_init
 from cpgjax.fit.build import Fitted, model_builder, rescaled
 from cpgjax.fit.config import FitConfig, default_config
 from cpgjax.fit.polish import PolishRecord, polished
@@ -174,7 +174,11 @@ def fit_cycle(cycle_fit: demonstration.CycleFit, rate: float, *, config: FitConf
     """Fit the maps for an extracted cycle; returns a Model in the demo's units."""
     cfg = config or default_config()
     t0 = time.perf_counter()
-    setup = prepare(cycle_fit.cycle, cfg, name)
+    init = warm_init(cycle_fit.cycle.coef.shape[1], cfg.width)
+    try:
+        setup = prepare(cycle_fit.cycle, cfg, name)
+    finally:
+        init.join()
     key = jax.random.PRNGKey(seed)
     # What follows training (period, recovery check) compiles for the maps' shapes only: compile
     # it on another thread while the maps train; leaving the block stops it, or lets it finish.
@@ -183,7 +187,7 @@ def fit_cycle(cycle_fit: demonstration.CycleFit, rate: float, *, config: FitConf
         best, retries = trained(key, setup, cfg, program, name, ahead), None
         if cfg.refine_steps > 0:
             best, retries = accepted(best, key, setup, cfg, program, name, ahead)
-    best, polish = polished(best, training_key(key, retries.kept if retries else 0), setup, cfg, name, ahead.polish)
+    best, polish = polished(best, training_key(key, retries.kept if retries else 0), setup, cfg, name, program)
     r = setup.rounding
     info = FitInfo(cfg._asdict(), int(seed), best.loss, cycle_fit.loops, cycle_fit.transient_s, cycle_fit.noise,
                    cycle_fit.harmonics, None if r is None else r._asdict(), best.period_before_scaling, best.refine,

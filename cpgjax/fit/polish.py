@@ -103,10 +103,9 @@ def _model(setup, maps, name: str):
 def polished(fitted: Fitted, key, setup, cfg: FitConfig, name: str, program=None) -> tuple[Fitted, PolishRecord | None]:
     """``fitted`` trained ``cfg.polish_steps`` more steps in two halves (module docstring) and checked
     again, where it passed its check open-loop with its cycle over cfg.polish_above off. ``key``: the
-    key its training drew from (the check's starts are the same). ``program``:
-    ``train_program(setup.problem, polish_config(cfg))`` (one half) compiled ahead for a tables
-    argument (CompileAhead.polish), if any. Returns (the better fit, the record; None where it did
-    not train on)."""
+    key its training drew from (the check's starts are the same). ``program``: the fit's training
+    program (``train_program(setup.problem, cfg)``), which runs each half with ``polish_config(cfg)``
+    without compiling again. Returns (the better fit, the record; None where it did not train on)."""
     if not (cfg.polish_above > 0 and cfg.polish_steps > 1 and fitted.refine is None and fitted.check is not None
             and fitted.check.passes()):
         return fitted, None
@@ -114,10 +113,11 @@ def polished(fitted: Fitted, key, setup, cfg: FitConfig, name: str, program=None
     if before <= cfg.polish_above:
         return fitted, None
     pr = setup.problem
-    run = train_program(pr, polish_config(cfg)) if program is None else program
+    run = train_program(pr, cfg) if program is None else program
+    half_cfg = polish_config(cfg)
     steps = 2 * (cfg.polish_steps // 2)
     try:
-        maps, loss = run(fitted.maps, jax.random.fold_in(key, 4), pr.tb)
+        maps, loss = run(fitted.maps, jax.random.fold_in(key, 4), pr.tb, half_cfg)
         model, t_learned = _model(setup, maps, name)
     except InputError:
         return fitted, PolishRecord(steps, before, None, None, False)
@@ -128,7 +128,7 @@ def polished(fitted: Fitted, key, setup, cfg: FitConfig, name: str, program=None
     offset = float(np.sqrt(np.mean(np.sum(shift**2, 1))) / pr.size)
     cands = []
     try:
-        maps, loss = run(maps, jax.random.fold_in(key, 5), moved(pr.tb, shift, cyc.n_harmonics(setup.cycle.coef)))
+        maps, loss = run(maps, jax.random.fold_in(key, 5), moved(pr.tb, shift, cyc.n_harmonics(setup.cycle.coef)), half_cfg)
         model, t_learned = _model(setup, maps, name)
         cands.append((2, Fitted(model, maps, float(loss), t_learned)))
     except InputError:

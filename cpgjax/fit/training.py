@@ -1,9 +1,13 @@
-"""Training: f1 and f2 fitted jointly on the tube flow, in one jit-compiled loop.
+"""Training: f1 and f2 fitted jointly on the tube flow, in one jit-compiled loop that the polish
+runs too (``TrainProgram``).
 
 f2's input is f1's *output* stepped by the base oscillator, exactly as the CPG
 evaluates it, so f1's residual error cannot bend the closed loop.
 """
 from __future__ import annotations
+
+import functools
+import math
 
 import jax
 import jax.numpy as jnp
@@ -51,24 +55,87 @@ def polish_config(cfg: FitConfig) -> FitConfig:
     return cfg._replace(steps=cfg.polish_steps // 2, lr=cfg.polish_lr)
 
 
-def train_program(pr: Problem, cfg: FitConfig):
-    """The jit-compiled training loop: (initial maps, key[, tables]) -> (maps, mean loss of the last
-    100 steps). ``tables``: the tube tables to draw from in place of ``pr.tb`` (an argument, so one
-    compiled program trains on tubes moved elsewhere: cpgjax.fit.polish)."""
-    tx = optax.adam(optax.warmup_cosine_decay_schedule(0.0, cfg.lr, min(200, cfg.steps // 10), cfg.steps, cfg.lr * 0.01))
+def schedule(cfg: FitConfig) -> jax.Array:
+    """The learning rate of each of ``cfg.steps`` steps: a linear warm-up over min(200, steps / 10)
+    steps to ``cfg.lr``, then a cosine decay to 1 % of it. Evaluated one step at a time in a compiled
+    loop, as a loop that counts its own steps would, so that the rates are the same to the bit."""
+    return _schedule(cfg.steps, cfg.lr)
 
-    @jax.jit
-    def run(mp, key, tables=None):
-        tb = pr.tb if tables is None else tables
 
-        def body(carry, k):
-            mp, st = carry
-            batch = sample(k, tb, cfg.batch, cfg, pr.base_radius)
+@functools.partial(jax.jit, static_argnums=(0, 1))
+def _schedule(steps: int, lr: float):
+    sched = optax.warmup_cosine_decay_schedule(0.0, lr, min(200, steps // 10), steps, lr * 0.01)
+    return jax.lax.scan(lambda c, t: (c, sched(t)), 0, jnp.arange(steps))[1]
+
+
+MIN_CHUNK = 100  # the shortest stretch of steps the training loop compiles for (below it, per-call costs show)
+
+
+def chunk_length(cfg: FitConfig) -> int:
+    """Steps per call of the compiled loop: a stretch that both the training's steps and each polish
+    half's divide, so that one program runs both (``train_program``); the training's own steps where
+    no such stretch is at least MIN_CHUNK long or the fit does not polish."""
+    half = cfg.polish_steps // 2
+    both = math.gcd(cfg.steps, half) if cfg.polish_above > 0 and half > 0 else 0
+    return both if both >= MIN_CHUNK else cfg.steps
+
+
+class TrainProgram:
+    """The jit-compiled training loop, compiled once for a stretch of ``chunk`` steps and called
+    once per stretch: ``program(maps, key[, tables][, cfg])`` -> (maps, mean loss of the last 100
+    steps) trains ``cfg.steps`` steps (by default the fit's; the polish passes ``polish_config``)
+    at ``schedule(cfg)``, drawing each step's batch from ``jax.random.split(key, steps)``.
+    ``tables``: the fit's tube tables with their centre line (c, c', c'') moved elsewhere
+    (cpgjax.fit.polish.moved): the centre line is an argument of the compiled loop, the rest of
+    the tables its constants.
+
+    Within a stretch, step t trains on its batch while step t + 1's is drawn: the draw does not
+    depend on the maps, so XLA runs it beside the gradient (on CPU, on the other core; at 8-D the
+    draw is 40 % of a step). The batches are the same as drawing each in its own step; each
+    stretch draws one more, not used."""
+
+    def __init__(self, pr: Problem, cfg: FitConfig, chunk: int | None = None):
+        self.pr, self.cfg, self.chunk = pr, cfg, chunk or chunk_length(cfg)
+        self.adam = optax.scale_by_adam()
+        self._stretch = jax.jit(self._run_stretch)
+
+    def _run_stretch(self, mp, st, keys, lrs, centre):
+        pr, cfg = self.pr, self.cfg
+        tb = pr.tb._replace(**centre)
+        draw = lambda k: sample(k, tb, cfg.batch, cfg, pr.base_radius)  # noqa: E731
+
+        def body(carry, xs):
+            mp, st, batch = carry
+            k_next, lr = xs
+            nxt = draw(k_next)
             loss, g = jax.value_and_grad(lambda m: tube_loss(pr, cfg, m, batch))(mp)
-            u, st = tx.update(g, st, mp)
-            return (optax.apply_updates(mp, u), st), loss
+            d, st = self.adam.update(g, st, mp)
+            u = jax.tree_util.tree_map(lambda x: jnp.array(-1 * lr, x.dtype) * x, d)  # optax.adam's step
+            return (optax.apply_updates(mp, u), st, nxt), loss
 
-        (mp, _), losses = jax.lax.scan(body, (mp, tx.init(mp)), jax.random.split(key, cfg.steps))
-        return mp, jnp.mean(losses[-100:])
+        ahead = jnp.concatenate([keys[1:], keys[:1]])
+        (mp, st, _), losses = jax.lax.scan(body, (mp, st, draw(keys[0])), (ahead, lrs))
+        return mp, st, losses
 
-    return run
+    def __call__(self, mp, key, tables=None, cfg: FitConfig | None = None):
+        cfg = self.cfg if cfg is None else cfg
+        tb = self.pr.tb if tables is None else tables
+        if any(getattr(tb, f) is not getattr(self.pr.tb, f) for f in tb._fields if f not in CENTRE):
+            raise ValueError("a TrainProgram trains on its own tube: only the centre line (c, dc, ddc) may move")
+        if cfg.steps % self.chunk:
+            return TrainProgram(self.pr, self.cfg, cfg.steps)(mp, key, tables, cfg)  # compiles its own stretch
+        keys, lrs = jax.random.split(key, cfg.steps), schedule(cfg)
+        centre = {f: getattr(tb, f) for f in CENTRE}
+        st, losses = self.adam.init(mp), []
+        for lo in range(0, cfg.steps, self.chunk):
+            mp, st, ls = self._stretch(mp, st, keys[lo:lo + self.chunk], lrs[lo:lo + self.chunk], centre)
+            losses.append(ls)
+        return mp, jnp.mean(jnp.concatenate(losses)[-100:])
+
+
+CENTRE = ("c", "dc", "ddc")  # the tube tables a TrainProgram takes as arguments
+
+
+def train_program(pr: Problem, cfg: FitConfig) -> TrainProgram:
+    """The training loop for the fit's tube and settings (``TrainProgram``), not yet compiled."""
+    return TrainProgram(pr, cfg)

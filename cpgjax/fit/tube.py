@@ -129,7 +129,7 @@ def build_tables(band: margins.Band, osc, base_params, cfg: FitConfig) -> Tables
     u_out = np.clip(0.9 * band.reach_out / band.outer, 1.0, cfg.outside)
     tau = 2 * np.pi * cfg.tau
     narrowing = cfg.narrowing if band.c.shape[1] == 2 else 0.0  # 2-D only (module docstring)
-    f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
+    f32 = lambda a: jnp.asarray(np.asarray(a, np.float32))  # noqa: E731 - cast here: no XLA program per table shape
     return Tables(f32(band.c), f32(band.dc), f32(band.ddc), f32(band.frame), f32(band.inner), f32(band.outer),
                   f32(u_in), f32(u_out), f32(levels), f32(pts), float(np.linalg.norm(band.c.max(0) - band.c.min(0))),
                   f32(band.obstacles), f32(decay_times(band.inner, tau, narrowing)),
