@@ -286,6 +286,15 @@ def test_the_training_program_is_adam_over_the_same_batches_in_stretches():
     assert len(lr) == 40 and lr[0] == 0.0 and np.isclose(lr.max(), cfg.polish_lr, rtol=0.05)
     with pytest.raises(ValueError, match="centre line"):
         TrainProgram(pr, cfg)(maps, kd, pr.tb._replace(w_in=pr.tb.w_in * 2))
+    with pytest.raises(ValueError, match="steps and the learning rate"):
+        TrainProgram(pr, cfg)(maps, kd, None, cfg._replace(batch=32))
+    # A length the stretch does not divide trains in a stretch of its own, compiled once.
+    prog = TrainProgram(pr, cfg)
+    a, _ = prog(maps, kd, None, half)
+    b, _ = prog(maps, kd, None, half)
+    assert list(prog._others) == [40]
+    for x, y in zip(leaves(a), leaves(b)):
+        np.testing.assert_array_equal(x, y)
 
 
 def test_the_polish_moves_the_tube_against_the_learned_cycles_offset():

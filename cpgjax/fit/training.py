@@ -83,8 +83,8 @@ def chunk_length(cfg: FitConfig) -> int:
 class TrainProgram:
     """The jit-compiled training loop, compiled once for a stretch of ``chunk`` steps and called
     once per stretch: ``program(maps, key[, tables][, cfg])`` -> (maps, mean loss of the last 100
-    steps) trains ``cfg.steps`` steps (by default the fit's; the polish passes ``polish_config``)
-    at ``schedule(cfg)``, drawing each step's batch from ``jax.random.split(key, steps)``.
+    steps) trains ``cfg.steps`` steps (by default the fit's; the polish passes ``polish_config``:
+    only the steps and the learning rate may differ from the program's own) at ``schedule(cfg)``, drawing each step's batch from ``jax.random.split(key, steps)``.
     ``tables``: the fit's tube tables with their centre line (c, c', c'') moved elsewhere
     (cpgjax.fit.polish.moved): the centre line is an argument of the compiled loop, the rest of
     the tables its constants.
@@ -98,6 +98,7 @@ class TrainProgram:
         self.pr, self.cfg, self.chunk = pr, cfg, chunk or chunk_length(cfg)
         self.adam = optax.scale_by_adam()
         self._stretch = jax.jit(self._run_stretch)
+        self._others = {}  # step count -> TrainProgram, for lengths the stretch does not divide
 
     def _run_stretch(self, mp, st, keys, lrs, centre):
         pr, cfg = self.pr, self.cfg
@@ -122,8 +123,12 @@ class TrainProgram:
         tb = self.pr.tb if tables is None else tables
         if any(getattr(tb, f) is not getattr(self.pr.tb, f) for f in tb._fields if f not in CENTRE):
             raise ValueError("a TrainProgram trains on its own tube: only the centre line (c, dc, ddc) may move")
-        if cfg.steps % self.chunk:
-            return TrainProgram(self.pr, self.cfg, cfg.steps)(mp, key, tables, cfg)  # compiles its own stretch
+        if cfg._replace(steps=self.cfg.steps, lr=self.cfg.lr) != self.cfg:
+            raise ValueError("a TrainProgram trains with its own settings: only the steps and the learning rate may differ")
+        if cfg.steps % self.chunk:  # a stretch of its own, compiled once per length
+            if cfg.steps not in self._others:
+                self._others[cfg.steps] = TrainProgram(self.pr, self.cfg, cfg.steps)
+            return self._others[cfg.steps](mp, key, tables, cfg)
         keys, lrs = jax.random.split(key, cfg.steps), schedule(cfg)
         centre = {f: getattr(tb, f) for f in CENTRE}
         st, losses = self.adam.init(mp), []
