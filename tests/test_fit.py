@@ -99,64 +99,6 @@ def test_b_phase_is_the_arc_length_phase_in_n_d_and_the_time_phase_in_2_d():
     np.testing.assert_allclose(np.asarray(tb.base_pts)[:, len(np.asarray(tb.base_rho)) // 2], want, atol=1e-5)
 
 
-def test_nd_offsets_die_out_within_half_widths_and_turn_radii_of_travel():
-    """decay_limit: tau, or less, so that an offset decays within decay_travel half-widths and decay_turn
-    radii of curvature of travel; the N-D sampler's velocity targets only ever pull harder towards the
-    cycle with it, and not at all differently on the cycle."""
-    import jax
-
-    from cpgjax import margins, oscillators
-    from cpgjax.fit.tube import decay_limit, sample
-
-    cfg = fit.default_config()
-    phi = np.array([0.3, 2.0])
-    dc = 3 * np.stack([-np.sin(3 * phi), np.cos(3 * phi), np.zeros(2)], 1)  # a unit circle run 3 x per period
-    ddc = -9 * np.stack([np.cos(3 * phi), np.sin(3 * phi), np.zeros(2)], 1)  # speed 3, radius of curvature 1
-    tau = np.asarray(decay_limit(np.full(2, 0.25), np.array([0.05, 3.0]), dc, ddc, cfg))
-    np.testing.assert_allclose(tau, [2 * 0.05 / 3, 0.4 * 1 / 3], rtol=1e-6)  # travel limits the thin one, the turn the wide one
-    off = cfg._replace(decay_travel=0.0, decay_turn=0.0)
-    np.testing.assert_allclose(np.asarray(decay_limit(np.full(2, 0.25), np.array([0.05, 3.0]), dc, ddc, off)), 0.25)
-    coef = cyc.fit_fourier(np.linspace(0, 2 * np.pi, 400, endpoint=False),
-                           shapes.trefoil3d(np.linspace(0, 2 * np.pi, 400, endpoint=False)), 8)[0]
-    from cpgjax.fit.tube import normalisation
-
-    _, scale = normalisation(coef)
-    coef = coef.copy()
-    coef[0] = 0.0
-    osc = oscillators.get("hopf")
-    tb = fit.build_tables(margins.build(coef / scale, n=256), osc, osc.init(), cfg)
-    key = jax.random.PRNGKey(1)
-    x, _, v = (np.asarray(a) for a in sample(key, tb, 2048, cfg, 1.0))
-    x0, _, v0 = (np.asarray(a) for a in sample(key, tb, 2048, off, 1.0))
-    np.testing.assert_array_equal(x, x0)
-    i = np.asarray(jax.random.randint(jax.random.split(key, 5)[0], (2048,), 0, 256))
-    delta = x - np.asarray(tb.c)[i]
-    on = np.linalg.norm(delta, axis=1) < 1e-7
-    np.testing.assert_allclose(v[on], v0[on], atol=1e-6)
-    pull = np.sum(delta * (v - v0), 1)  # < 0: towards the cycle
-    assert on.any() and np.all(pull <= 1e-6) and np.mean(pull < -1e-6) > 0.05, np.mean(pull < -1e-6)
-
-
-def test_spread_first_layer_puts_f1s_units_at_many_scales():
-    """Unit j's input weights times finest^(j / (width - 1)), its switch within reach of the origin, the
-    rest of the map as init made it; finest 1 leaves it alone."""
-    import jax
-
-    from cpgjax.maps import mlp
-
-    p = mlp.init(jax.random.PRNGKey(0), 3, 3, 16)
-    q = mlp.spread_first_layer(p, jax.random.PRNGKey(1), 30.0)
-    ratio = np.asarray(q["Dense_0"]["kernel"]) / np.asarray(p["Dense_0"]["kernel"])
-    np.testing.assert_allclose(ratio, np.broadcast_to(30.0 ** (np.arange(16) / 15), (3, 16)), rtol=1e-5)
-    norm = np.linalg.norm(np.asarray(q["Dense_0"]["kernel"]), axis=0)
-    b = np.asarray(q["Dense_0"]["bias"])
-    assert np.all(np.abs(b) <= 1.5 * norm + 1e-6) and np.std(b / norm) > 0.3  # spread, not all at the origin
-    for name in ("Dense_1", "Dense_2"):
-        for k in ("kernel", "bias"):
-            np.testing.assert_array_equal(np.asarray(q[name][k]), np.asarray(p[name][k]))
-    assert mlp.spread_first_layer(p, jax.random.PRNGKey(1), 1.0) is p
-
-
 @pytest.mark.slow
 def test_closed_loop_refinement_recovers_displaced_starts():
     """Drums3 (6-D) with the tube as narrow in every normal direction as in its worst one

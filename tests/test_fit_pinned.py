@@ -24,8 +24,6 @@ set: the pinned fits are 2-D, so their maps, losses and rollouts are unchanged (
 ``narrowing`` (2-D: a shorter decay where the band narrows fast, cpgjax.fit.tube.decay_times) joined the
 record's config the same way, in every set: the pinned ellipse's band never narrows faster than 1 / tau,
 so its tables keep tau exactly and the maps stayed bit for bit.
-``fine_init``, ``decay_travel`` and ``decay_turn`` (f1's multi-scale first layer and the tube flow's decay
-limits, both for D > 2 only) joined the record's config the same way, in every set; the maps are unchanged.
 
 Bit for bit holds on one kind of machine only: XLA compiles for the host's vector units, so the
 float32 rounding of the same program differs between CPUs with and without AVX-512 (seen
