@@ -396,13 +396,19 @@ def test_cycle_gap_and_the_fit_warning():
     for bad in ({"recovered": 0.985}, {"gap": 0.048}):
         line = fit.check_warning({"check": dict(good["check"], **bad)}, "Drums4.npy")
         assert line.startswith("warning: Drums4.npy: ") and "--seed" in line and "\n" not in line
-    # Fits and refinement candidates are ordered by the check: passing first, then recovery.
+    # Fits and refinement candidates are ordered by the check: passing first, then the shape kept,
+    # then recovery: a cycle that stalls at a fixed point 80 % of the size off, which every start
+    # reaches, ranks below one 3 % off that leaves a start behind.
     ck = good["check"]
     score = lambda c: fit.CheckRecord(**c).score()  # noqa: E731
     refine_score = lambda c: fit.CheckRecord(**c).refine_score()  # noqa: E731
     assert score(ck) > score(dict(ck, gap=0.03)) > score(dict(ck, gap=0.03, recovered=0.99))
     assert refine_score(ck) > refine_score(dict(ck, recovered=0.995, median=0.05))
     assert refine_score(ck) > refine_score(dict(ck, median=0.07))
+    stalled = dict(ck, gap=0.83, median=1.1)
+    assert score(dict(ck, gap=0.03, recovered=0.97)) > score(stalled) and score(stalled) > score(dict(stalled, gap=0.9))
+    assert refine_score(dict(ck, gap=0.03, recovered=0.97)) > refine_score(stalled)
+    assert score(dict(ck, gap=0.11, recovered=0.94)) > score(stalled)  # of two lost shapes, the nearer
     # The check's recovery quantiles: starts that never recover (inf) keep them inf, never nan.
     from cpgjax.report import quantile
 

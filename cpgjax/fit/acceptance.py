@@ -18,6 +18,10 @@ from cpgjax.fit.tube import Problem
 from cpgjax.model import Model
 
 CHECK_GAP = 0.02  # the fit warns where its learned cycle is further than this (of size) from the demo's (Hausdorff)
+# A learned cycle further than this from the demo's has lost its shape: it stalls at a fixed point,
+# or cuts off a lobe. Every start may still "recover" to it, so the check ranks any fit that keeps
+# the shape above it, and of two that lost it, the nearer first.
+SHAPE_LOST = 0.10
 
 
 class CheckRecord(NamedTuple):
@@ -32,12 +36,14 @@ class CheckRecord(NamedTuple):
         return self.recovered >= 1.0 and self.gap <= CHECK_GAP
 
     def score(self):
-        """Order of two fits by their checks: passing, then more starts recovered, then a smaller gap."""
-        return (self.passes(), self.recovered, -self.gap)
+        """Order of two fits by their checks: passing, then the demo's shape kept (a gap within
+        SHAPE_LOST; beyond it, the smaller), then more starts recovered, then a smaller gap."""
+        return (self.passes(), -max(self.gap, SHAPE_LOST), self.recovered, -self.gap)
 
     def refine_score(self):
-        """Order of refinement candidates: passing the check, then more starts recovered, then faster."""
-        return (self.passes(), self.recovered, -self.median)
+        """Order of refinement candidates: passing the check, then the shape kept, then more starts
+        recovered, then faster."""
+        return (self.passes(), -max(self.gap, SHAPE_LOST), self.recovered, -self.median)
 
 
 def _record(check: CheckRecord | Mapping) -> CheckRecord:

@@ -251,7 +251,7 @@ def refined(fitted: Fitted, pr: Problem, cfg: FitConfig, key, name: str, program
             continue
         if cand.check.refine_score() > best and attempt.nrmse <= max_nrmse:
             best, kept = cand.check.refine_score(), (i, cand)
-        if best[0] and -best[2] <= REFINE_MEDIAN:
+        if best[0] and -best[-1] <= REFINE_MEDIAN:
             break
     kept_at, out = kept if kept is not None else (None, fitted)
     record = RefineRecord(recovered_before=check.recovered, recovered_after=out.check.recovered if kept else None,
