@@ -99,6 +99,66 @@ def test_b_phase_is_the_arc_length_phase_in_n_d_and_the_time_phase_in_2_d():
     np.testing.assert_allclose(np.asarray(tb.base_pts)[:, len(np.asarray(tb.base_rho)) // 2], want, atol=1e-5)
 
 
+def test_nd_offsets_die_out_within_half_widths_and_turn_radii_of_travel():
+    """decay_limit: tau, or less, so that an offset decays within decay_travel half-widths and decay_turn
+    radii of curvature of travel; the N-D sampler's velocity targets only ever pull harder towards the
+    cycle with it, and not at all differently on the cycle."""
+    import jax
+
+    from cpgjax import margins, oscillators
+    from cpgjax.fit.tube import decay_limit, sample
+
+    cfg = fit.default_config(fine=True)
+    phi = np.array([0.3, 2.0])
+    dc = 3 * np.stack([-np.sin(3 * phi), np.cos(3 * phi), np.zeros(2)], 1)  # a unit circle run 3 x per period
+    ddc = -9 * np.stack([np.cos(3 * phi), np.sin(3 * phi), np.zeros(2)], 1)  # speed 3, radius of curvature 1
+    tau = np.asarray(decay_limit(np.full(2, 0.25), np.array([0.05, 3.0]), dc, ddc, cfg))
+    np.testing.assert_allclose(tau, [2 * 0.05 / 3, 0.4 * 1 / 3], rtol=1e-6)  # travel limits the thin one, the turn the wide one
+    off = cfg._replace(decay_travel=0.0, decay_turn=0.0)
+    np.testing.assert_allclose(np.asarray(decay_limit(np.full(2, 0.25), np.array([0.05, 3.0]), dc, ddc, off)), 0.25)
+    plain = fit.default_config()  # the limits apply only to the fine training
+    coef = cyc.fit_fourier(np.linspace(0, 2 * np.pi, 400, endpoint=False),
+                           shapes.trefoil3d(np.linspace(0, 2 * np.pi, 400, endpoint=False)), 8)[0]
+    from cpgjax.fit.tube import normalisation
+
+    _, scale = normalisation(coef)
+    coef = coef.copy()
+    coef[0] = 0.0
+    osc = oscillators.get("hopf")
+    tb = fit.build_tables(margins.build(coef / scale, n=256), osc, osc.init(), cfg)
+    key = jax.random.PRNGKey(1)
+    x, _, v = (np.asarray(a) for a in sample(key, tb, 2048, cfg, 1.0))
+    x0, _, v0 = (np.asarray(a) for a in sample(key, tb, 2048, off, 1.0))
+    np.testing.assert_array_equal(x, x0)
+    np.testing.assert_array_equal(v0, np.asarray(sample(key, tb, 2048, plain, 1.0)[2]))
+    i = np.asarray(jax.random.randint(jax.random.split(key, 5)[0], (2048,), 0, 256))
+    delta = x - np.asarray(tb.c)[i]
+    on = np.linalg.norm(delta, axis=1) < 1e-7
+    np.testing.assert_allclose(v[on], v0[on], atol=1e-6)
+    pull = np.sum(delta * (v - v0), 1)  # < 0: towards the cycle
+    assert on.any() and np.all(pull <= 1e-6) and np.mean(pull < -1e-6) > 0.05, np.mean(pull < -1e-6)
+
+
+def test_spread_first_layer_puts_f1s_units_at_many_scales():
+    """Unit j's input weights times finest^(j / (width - 1)), its switch within reach of the origin, the
+    rest of the map as init made it; finest 1 leaves it alone."""
+    import jax
+
+    from cpgjax.maps import mlp
+
+    p = mlp.init(jax.random.PRNGKey(0), 3, 3, 16)
+    q = mlp.spread_first_layer(p, jax.random.PRNGKey(1), 30.0)
+    ratio = np.asarray(q["Dense_0"]["kernel"]) / np.asarray(p["Dense_0"]["kernel"])
+    np.testing.assert_allclose(ratio, np.broadcast_to(30.0 ** (np.arange(16) / 15), (3, 16)), rtol=1e-5)
+    norm = np.linalg.norm(np.asarray(q["Dense_0"]["kernel"]), axis=0)
+    b = np.asarray(q["Dense_0"]["bias"])
+    assert np.all(np.abs(b) <= 1.5 * norm + 1e-6) and np.std(b / norm) > 0.3  # spread, not all at the origin
+    for name in ("Dense_1", "Dense_2"):
+        for k in ("kernel", "bias"):
+            np.testing.assert_array_equal(np.asarray(q[name][k]), np.asarray(p[name][k]))
+    assert mlp.spread_first_layer(p, jax.random.PRNGKey(1), 1.0) is p
+
+
 @pytest.mark.slow
 def test_closed_loop_refinement_recovers_displaced_starts():
     """Drums3 (6-D) with the tube as narrow in every normal direction as in its worst one
@@ -131,6 +191,35 @@ def test_closed_loop_refinement_recovers_displaced_starts():
     assert rep["period_error"] <= 0.01, rep["period_error"]
     off = fit.fit(demo, 100.0, name="Drums3", config=fit.default_config(aniso=False, refine_steps=0, arc_phase=0.0)).model
     assert off.meta["info"]["refine"] is None
+
+
+def test_an_nd_fit_that_every_training_cuts_trains_once_more_fine():
+    """fine_retried: only a D > 2 fit whose every training so far missed its check with its cycle more
+    than cut_retry of the size off trains once more, with cfg.fine, as the next retry, and says so;
+    a passing fit, a shallower cut in any training, a 2-D fit or cut_retry 0 train nothing."""
+    import jax
+
+    from cpgjax import demonstration
+    from cpgjax.fit import pipeline
+    from cpgjax.fit.training import train_program
+
+    cfg = fit.default_config(width=16, steps=100, batch=128, refine_check=20, polish_above=0.0)
+    cf = demonstration.extract_cycle(shapes.make_demo("trefoil3d", seed=4), 100.0)
+    setup = pipeline.prepare(cf.cycle, cfg, "trefoil3d")
+    key = jax.random.PRNGKey(0)
+    first = pipeline.trained(key, setup, cfg, train_program(setup.problem, cfg), "t")
+    cut = first._replace(check=fit.CheckRecord(20, 1.0, 0.06, 0.087))  # as walk3d's plain trainings: 8.7 % off
+    shallow = cut._replace(check=cut.check._replace(gap=0.03))
+    passing = cut._replace(check=cut.check._replace(gap=0.01))
+    flat = setup._replace(problem=setup.problem._replace(tb=setup.problem.tb._replace(c=setup.problem.tb.c[:, :2])))
+    for best, fits, s, c in ((passing, [passing], setup, cfg), (cut, [cut, shallow], setup, cfg), (cut, [cut], flat, cfg),
+                             (cut, [cut], setup, cfg._replace(cut_retry=0.0)), (cut, [cut], setup, cfg._replace(fine=True))):
+        numbered = [(r, key, f) for r, f in enumerate(fits)]
+        assert pipeline.fine_retried(best, 0, numbered, key, s, c, "t") == (best, 0, numbered, None, None)
+    best, kept, fits, r, (fine_cfg, program) = pipeline.fine_retried(cut, 0, [(0, key, cut), (1, key, cut)], key, setup, cfg, "t")
+    assert r == 2 and [f[0] for f in fits] == [0, 1, 2] and fine_cfg == cfg._replace(fine=True) and program.cfg == fine_cfg
+    assert fits[2][1] is not key and fits[2][2].check is not None
+    assert kept == (2 if fits[2][2].check.score() > cut.check.score() else 0) and best is fits[kept][2]
 
 
 @pytest.mark.slow
@@ -398,7 +487,7 @@ def test_cycle_gap_and_the_fit_warning():
         assert line.startswith("warning: Drums4.npy: ") and "--seed" in line and "\n" not in line
     # Fits and refinement candidates are ordered by the check: passing first, then the shape kept,
     # then recovery: a cycle that stalls at a fixed point 80 % of the size off, which every start
-    # reaches, ranks below one 3 % off that leaves a start behind.
+    # reaches, ranks below one 3 % off that leaves starts behind, and so does a cut 8.7 % deep.
     ck = good["check"]
     score = lambda c: fit.CheckRecord(**c).score()  # noqa: E731
     refine_score = lambda c: fit.CheckRecord(**c).refine_score()  # noqa: E731
@@ -409,6 +498,7 @@ def test_cycle_gap_and_the_fit_warning():
     assert score(dict(ck, gap=0.03, recovered=0.97)) > score(stalled) and score(stalled) > score(dict(stalled, gap=0.9))
     assert refine_score(dict(ck, gap=0.03, recovered=0.97)) > refine_score(stalled)
     assert score(dict(ck, gap=0.11, recovered=0.94)) > score(stalled)  # of two lost shapes, the nearer
+    assert score(dict(ck, gap=0.03, recovered=0.995)) > score(dict(ck, gap=0.087))
     # The check's recovery quantiles: starts that never recover (inf) keep them inf, never nan.
     from cpgjax.report import quantile
 

@@ -24,6 +24,9 @@ set: the pinned fits are 2-D, so their maps, losses and rollouts are unchanged (
 ``narrowing`` (2-D: a shorter decay where the band narrows fast, cpgjax.fit.tube.decay_times) joined the
 record's config the same way, in every set: the pinned ellipse's band never narrows faster than 1 / tau,
 so its tables keep tau exactly and the maps stayed bit for bit.
+``fine``, ``cut_retry``, ``fine_init``, ``decay_travel`` and ``decay_turn`` (the fine training of a D > 2
+fit that every training cuts, cpgjax.fit.pipeline.fine_retried) joined the record's config the same way, in
+every set, and the retries' record its "fine": null; the maps are unchanged.
 
 Bit for bit holds on one kind of machine only: XLA compiles for the host's vector units, so the
 float32 rounding of the same program differs between CPUs with and without AVX-512 (seen

@@ -21,7 +21,7 @@ CHECK_GAP = 0.02  # the fit warns where its learned cycle is further than this (
 # A learned cycle further than this from the demo's has lost its shape: it stalls at a fixed point,
 # or cuts off a lobe. Every start may still "recover" to it, so the check ranks any fit that keeps
 # the shape above it, and of two that lost it, the nearer first.
-SHAPE_LOST = 0.10
+SHAPE_LOST = 0.05
 
 
 class CheckRecord(NamedTuple):

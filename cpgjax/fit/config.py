@@ -26,6 +26,14 @@ class FitConfig(NamedTuple):
     forward_weight: float = 30.0  # forward-map loss weight: a faithful f1 keeps f2 simple
     arc_phase: float = 1.0  # D > 2: f1 maps phase phi to B's phase theta(phi), d theta / d phi ~ |c'(phi)|^this (1: arc length; cpgjax.fit.tube); 0 and 2-D: time-uniform
     aniso: bool = True  # N-D: a sample's tube half-width follows the reach along its own normal direction (False: the worst direction's)
+    # D > 2, the fine training (cpgjax.fit.pipeline.fine_retried): where every training so far cuts the
+    # demo's cycle by more than cut_retry, one more trains with f1's units at many scales and offsets
+    # that die out within a few half-widths and radii of curvature of travel (cpgjax.fit.tube).
+    fine: bool = False  # D > 2: every training fine, not only that one
+    cut_retry: float = 0.05  # the Hausdorff gap (fraction of the size) of every training so far over which it runs (acceptance.SHAPE_LOST: the shape lost); 0: never
+    fine_init: float = 30.0  # fine: f1's first-layer units start with transition widths from the input's scale down to 1 / this of it (cpgjax.maps.mlp.spread_first_layer)
+    decay_travel: float = 2.0  # fine: an offset decays within this many half-widths of travel along the cycle (cpgjax.fit.tube.decay_limit); 0: off
+    decay_turn: float = 0.4  # fine: ... and within this many radii of curvature of travel; 0: off
     # Closed-loop refinement, run only when a displaced-start check fails after the open-loop fit.
     refine_steps: int = 450  # Adam steps through rollouts; 0 turns refinement (and its check) off
     refine_short: int = 90  # steps of a first, short attempt where few starts fail (REFINE_SHORT_FROM); 0: none

@@ -42,11 +42,12 @@ class Retries(NamedTuple):
 
     fits: tuple  # (retry number, Fitted): 0 the first training, then each retry that gave a candidate
     kept: int  # the kept fit's retry number
+    fine: int | None = None  # the fine training's retry number (fine_retried); None: none ran
 
     def to_json(self) -> dict:
         fits = [{"retry": r, "check": f.check._asdict(), "refine": None if f.refine is None else f.refine.to_json()}
                 for r, f in self.fits]
-        return {"fits": fits, "kept": self.kept}
+        return {"fits": fits, "kept": self.kept, "fine": self.fine}
 
 
 class FitInfo(NamedTuple):
@@ -148,16 +149,49 @@ def retried(first: Fitted, key, setup: Setup, cfg: FitConfig, program, name: str
     return best, kept, fits
 
 
+def fine_retried(best: Fitted, kept: int, fits: list, key, setup: Setup, cfg: FitConfig, name: str):
+    """D > 2: where every training so far misses its check with its cycle more than ``cfg.cut_retry``
+    of the size off the demo's, one more trains fine (``cfg.fine``: f1's first layer at many scales,
+    cpgjax.maps.mlp.spread_first_layer; offsets that die out within a few half-widths and radii of
+    curvature of travel, cpgjax.fit.tube.decay_limit), its program compiled only then. What no plain
+    training resolves, a thumb of two strokes 1-2 % of the size apart as the hip-knee-ankle walk's
+    spike, it cuts by 8-10 %, and the closed-loop refinement does not mend a cut that deep; the fine
+    training reaches the tip. It is not the first training: its stiffer flow can stall beside a tight
+    bend that plain trainings follow. Returns (best, kept, fits, the fine training's retry number or
+    None, (its config, its program) or None)."""
+    if (best.check.passes() or setup.problem.tb.c.shape[1] <= 2 or cfg.fine or cfg.cut_retry <= 0
+            or min(f.check.gap for _, _, f in fits) <= cfg.cut_retry):
+        return best, kept, fits, None, None
+    fine = cfg._replace(fine=True)
+    program = train_program(setup.problem, fine)
+    r = fits[-1][0] + 1
+    k = training_key(key, r)
+    try:
+        cand = trained(k, setup, fine, program, name)
+    except InputError:
+        return best, kept, fits, None, None
+    cand = checked(cand, setup.problem, fine, jax.random.fold_in(k, 1))
+    fits = fits + [(r, k, cand)]
+    if cand.check.score() > best.check.score():
+        best, kept = cand, r
+    return best, kept, fits, r, (fine, program)
+
+
 def accepted(first: Fitted, key, setup: Setup, cfg: FitConfig, program, name: str,
-             ahead: CompileAhead | None = None) -> tuple[Fitted, Retries | None]:
-    """The first training checked; where it misses the check, retried; where every training still
-    misses, each refined on the closed loop (``refinement.refined``), the better by the check first,
-    until one passes. The refinement's program compiles only then, once."""
+             ahead: CompileAhead | None = None) -> tuple[Fitted, Retries | None, tuple]:
+    """The first training checked; where it misses the check, retried (``retried``, then
+    ``fine_retried``); where every training still misses, each refined on the closed loop
+    (``refinement.refined``), the better by the check first, until one passes. The refinement's
+    program compiles only then, once. Returns (the kept fit, the retries' record or None, (the config,
+    the training program) the kept fit trained with)."""
     first = checked(first, setup.problem, cfg, jax.random.fold_in(key, 1), ahead)
     best, kept, fits = retried(first, key, setup, cfg, program, name)
+    best, kept, fits, fine_r, fine = fine_retried(best, kept, fits, key, setup, cfg, name)
     done = {}
     if not best.check.passes():
-        order = sorted(fits, key=lambda rkf: rkf[2].check.score(), reverse=True)
+        # The fine fit is not refined: the refinement's open-loop loss is the plain tube flow's, and
+        # from those maps its attempts broke the cycle (walk3d at seeds 1-3: 6 of 6).
+        order = sorted([rkf for rkf in fits if rkf[0] != fine_r], key=lambda rkf: rkf[2].check.score(), reverse=True)
         refine_with = refine_program(setup.problem, cfg, best.maps)
         for r, k, f in order:
             done[r] = refined(f, setup.problem, cfg, jax.random.fold_in(k, 1), name, refine_with)
@@ -166,7 +200,8 @@ def accepted(first: Fitted, key, setup: Setup, cfg: FitConfig, program, name: st
             if best.check.passes():
                 break
     record = tuple((r, done.get(r, f)) for r, _, f in fits)
-    return best, Retries(record, kept) if len(fits) > 1 else None
+    trained_with = fine if fine is not None and kept == fine_r else (cfg, program)
+    return best, Retries(record, kept, fine_r) if len(fits) > 1 else None, trained_with
 
 
 def fit_cycle(cycle_fit: demonstration.CycleFit, rate: float, *, config: FitConfig | None = None, seed: int = 0,
@@ -184,10 +219,10 @@ def fit_cycle(cycle_fit: demonstration.CycleFit, rate: float, *, config: FitConf
     # it on another thread while the maps train; leaving the block stops it, or lets it finish.
     with CompileAhead(setup.problem, cfg, setup.make_model) as ahead:
         program = train_program(setup.problem, cfg)
-        best, retries = trained(key, setup, cfg, program, name, ahead), None
+        best, retries, (cfg_kept, program_kept) = trained(key, setup, cfg, program, name, ahead), None, (cfg, program)
         if cfg.refine_steps > 0:
-            best, retries = accepted(best, key, setup, cfg, program, name, ahead)
-    best, polish = polished(best, training_key(key, retries.kept if retries else 0), setup, cfg, name, program)
+            best, retries, (cfg_kept, program_kept) = accepted(best, key, setup, cfg, program, name, ahead)
+    best, polish = polished(best, training_key(key, retries.kept if retries else 0), setup, cfg_kept, name, program_kept)
     r = setup.rounding
     info = FitInfo(cfg._asdict(), int(seed), best.loss, cycle_fit.loops, cycle_fit.transient_s, cycle_fit.noise,
                    cycle_fit.harmonics, None if r is None else r._asdict(), best.period_before_scaling, best.refine,

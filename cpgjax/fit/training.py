@@ -44,7 +44,10 @@ def train(key, pr: Problem, cfg: FitConfig, program=None):
     ``program``: ``train_program(pr, cfg)``'s result, to train again without compiling again."""
     d = pr.tb.c.shape[1]
     k1, k2, kd = jax.random.split(key, 3)
-    maps = {"forward": mlp.init(k1, d, d, cfg.width), "backward": mlp.init(k2, d, d, cfg.width)}
+    forward = mlp.init(k1, d, d, cfg.width)
+    if d > 2 and cfg.fine:  # f1 must resolve strokes that pass close (the hip-knee-ankle walk's spike): units at many scales
+        forward = mlp.spread_first_layer(forward, jax.random.fold_in(k1, 7), cfg.fine_init)
+    maps = {"forward": forward, "backward": mlp.init(k2, d, d, cfg.width)}
     run = train_program(pr, cfg) if program is None else program
     mp, loss = run(maps, kd)
     return mp, float(loss)

@@ -56,6 +56,17 @@ offset delta = N(phi) s (s scaled by the local half-width, u = s / width):
   hip-knee-ankle walk's spike (strokes 1.5-2 % apart, a 0.28 % radius at its
   tip) fitted at 0.86 % nRMSE, Hausdorff 12 %, 94 % of displaced starts back
   (73 s), against 0.60 % / 1.6 % / 100 % (47 s) unfloored, at seed 0.
+  The fine training (``cfg.fine``, D > 2: cpgjax.fit.pipeline.fine_retried) also makes an offset
+  die out before the tube, or the cycle, turns away from it: a sample's decay time is at most
+  ``decay_travel`` half-widths and ``decay_turn`` radii of curvature of travel along the cycle
+  (``decay_limit``). That walk's out-stroke runs at twice the mean speed 1.6 % of the size past its
+  slow back-stroke in a tube 0.3 % wide, and its tip turns on a 0.3 % radius; at tau alone a rollout
+  that f1 can follow there (``cpgjax.maps.mlp.spread_first_layer``) still leaves the tube at the pass
+  or overshoots the tip by 7 % of the size. With both limits (2 and 0.4), every training fine, its
+  fits at seeds 0-3 come to 0.59 / 0.43 / 0.46 / 0.37 % nRMSE, Hausdorff 2.1 / 1.5 / 2.0 / 1.6 %,
+  against 0.60 / 0.66 / 1.42 / 0.62 % and 1.6 / 11 / 11 / 10 % without (benchmarks/fit_quality.py's
+  case). It is not every training's: its stiffer flow can stall beside a tight bend that the plain
+  one follows (the 6-D Drums4's).
 """
 from __future__ import annotations
 
@@ -120,6 +131,20 @@ def decay_times(w: np.ndarray, tau: float, narrowing: float) -> np.ndarray:
         return np.minimum(tau, 1.0 / fall)
 
 
+def decay_limit(tau, width, dc, ddc, cfg: FitConfig):
+    """D > 2: the decay time [N] (rad of phase) of samples of half-width ``width`` [N] at phases with
+    c' ``dc`` and c'' ``ddc`` [N, D]: ``tau``, or less so that an offset decays within
+    ``cfg.decay_travel`` half-widths and ``cfg.decay_turn`` radii of curvature of travel (module
+    docstring). A limit set to 0 is off."""
+    speed = jnp.linalg.norm(dc, axis=1)
+    if cfg.decay_travel > 0:
+        tau = jnp.minimum(tau, cfg.decay_travel * width / speed)
+    if cfg.decay_turn > 0:  # radius of curvature |c'|^3 / |c' x c''|, in any dimension
+        cross = jnp.sqrt(jnp.maximum(jnp.sum(ddc**2, 1) * speed**2 - jnp.sum(dc * ddc, 1) ** 2, 0.0))
+        tau = jnp.minimum(tau, cfg.decay_turn * speed**2 / jnp.maximum(cross, 1e-9))
+    return tau
+
+
 def build_tables(band: margins.Band, osc, base_params, cfg: FitConfig) -> Tables:
     rho_max = cfg.rho_base * cfg.outside
     levels = np.linspace(-rho_max, rho_max, 15)
@@ -167,7 +192,7 @@ def sample(key, tb: Tables, n: int, cfg: FitConfig, base_radius: float):
         r = jnp.where(on_cycle, 0.0, jnp.where(outside, far, r))
         uvec = nu * r[:, None]
         umag = r
-        tau = tb.tau_out[i]
+        tau = decay_limit(tb.tau_out[i], width, tb.dc[i], tb.ddc[i], cfg) if cfg.fine else tb.tau_out[i]
         s = uvec * width[:, None]
     delta = jnp.einsum("ndk,nk->nd", tb.frame[i], s)
     x = tb.c[i] + delta

@@ -42,6 +42,24 @@ def init(key, d_in: int, d_out: int, width: int = 64, depth: int = 2):
     return _init_fn(int(d_in), int(d_out), int(width), int(depth))(key)
 
 
+def spread_first_layer(params, key, finest: float, reach: float = 1.5):
+    """The same MLP with its first layer's units at many scales: unit j's input weights times
+    ``finest ** (j / (width - 1))`` and its bias drawn uniform in +-``reach`` x |w_j|, so its tanh
+    switches over 1 / |w_j| of the input, somewhere within ``reach`` of the origin along w_j.
+
+    At ``init``'s scale every unit switches over about the input's whole range, and Adam from there
+    does not find features much finer than that: a map that must tell apart two strokes of a cycle
+    2 % of its size apart stays averaged over both (cpgjax.fit.training). Units down to 1 / ``finest``
+    of that width give it the resolution; the rest keep the coarse ones. ``finest`` 1: unchanged."""
+    if finest <= 1.0:
+        return params
+    kernel = params["Dense_0"]["kernel"]
+    width = kernel.shape[1]
+    w = kernel * finest ** (jnp.arange(width) / max(width - 1, 1))
+    b = jax.random.uniform(key, (width,), minval=-reach, maxval=reach) * jnp.linalg.norm(w, axis=0)
+    return {**params, "Dense_0": {"kernel": w, "bias": b.astype(kernel.dtype)}}
+
+
 def zeros(d_in: int, d_out: int, width: int = 64, depth: int = 2):
     """An all-zero parameter dict of ``init``'s structure (a stand-in where only shapes matter)."""
     shapes = jax.eval_shape(_init_fn(int(d_in), int(d_out), int(width), int(depth)), jax.random.PRNGKey(0))
