@@ -19,8 +19,10 @@ The stages, one module each (``pipeline.fit_cycle`` calls them in this order):
   trains on, against the tube moved by the learned cycle's offset (iterative learning control),
   kept only where it still passes and comes closer;
 - ``pipeline``: prepare, train, check, train again from other initial maps where the check fails
-  (``retries``), refine the trainings (the better first) where every one still fails, polish, and
-  the fit's record (FitInfo, the model file's meta["info"]);
+  (``retries``), once more fine where every training has lost the shape (D > 2, ``fine_retried``:
+  f1's first layer at many scales, a stiffer tube flow), refine the plain trainings (the better
+  first) where every one still fails, polish, and the fit's record (FitInfo, the model file's
+  meta["info"]);
 - ``ahead``: the background thread compiling the period's rollout and the check's sweep while
   the maps train.
 """

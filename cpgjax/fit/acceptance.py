@@ -2,7 +2,8 @@
 
 The check is the report's recovery sweep on cfg.refine_check starts displaced 2-5 % of the size
 (all must come back), and the Hausdorff gap between the learned cycle and the demo's (at most
-CHECK_GAP of the size). Refinement, retries and the CLI's warning all read it.
+CHECK_GAP of the size). Refinement, retries and the CLI's warning all read it; they rank fits by
+it, the demo's shape first (SHAPE_LOST).
 """
 from __future__ import annotations
 
