@@ -102,7 +102,7 @@ class Tables(NamedTuple):
     base_rho: jax.Array  # [L] rho levels of the base table
     base_pts: jax.Array  # [M, L, 2] base margins at those levels
     size: float  # bounding-box diagonal of the cycle
-    obstacles: jax.Array  # [M, K, D-1] bisector planes of the directional reach (margins.directional_obstacles)
+    obstacles: jax.Array  # [M, D-1, K] bisector planes of the directional reach (margins.directional_obstacles)
     tau_in: jax.Array  # [M] the tube flow's decay time inside (rad of phase): tau, less where the band narrows fast (decay_times)
     tau_out: jax.Array  # [M] the same outside (D > 2: tau, in every direction)
 
