@@ -131,6 +131,10 @@ def test_nd_offsets_die_out_within_half_widths_and_turn_radii_of_travel():
     x0, _, v0 = (np.asarray(a) for a in sample(key, tb, 2048, off, 1.0))
     np.testing.assert_array_equal(x, x0)
     np.testing.assert_array_equal(v0, np.asarray(sample(key, tb, 2048, plain, 1.0)[2]))
+    traced = jax.jit(lambda k, fine: sample(k, tb, 2048, plain, 1.0, fine)[2])  # one program draws both kinds
+    # jit fuses the arithmetic differently: float32 rounding of values up to ~3, a few ulps
+    np.testing.assert_allclose(np.asarray(traced(key, True)), v, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(traced(key, False)), v0, rtol=1e-5, atol=1e-5)
     i = np.asarray(jax.random.randint(jax.random.split(key, 5)[0], (2048,), 0, 256))
     delta = x - np.asarray(tb.c)[i]
     on = np.linalg.norm(delta, axis=1) < 1e-7
@@ -207,7 +211,8 @@ def test_an_nd_fit_that_every_training_cuts_trains_once_more_fine():
     cf = demonstration.extract_cycle(shapes.make_demo("trefoil3d", seed=4), 100.0)
     setup = pipeline.prepare(cf.cycle, cfg, "trefoil3d")
     key = jax.random.PRNGKey(0)
-    first = pipeline.trained(key, setup, cfg, train_program(setup.problem, cfg), "t")
+    own = train_program(setup.problem, cfg)
+    first = pipeline.trained(key, setup, cfg, own, "t")
     cut = first._replace(check=fit.CheckRecord(20, 1.0, 0.06, 0.087))  # as walk3d's plain trainings: 8.7 % off
     shallow = cut._replace(check=cut.check._replace(gap=0.03))
     passing = cut._replace(check=cut.check._replace(gap=0.01))
@@ -215,9 +220,16 @@ def test_an_nd_fit_that_every_training_cuts_trains_once_more_fine():
     for best, fits, s, c in ((passing, [passing], setup, cfg), (cut, [cut, shallow], setup, cfg), (cut, [cut], flat, cfg),
                              (cut, [cut], setup, cfg._replace(cut_retry=0.0)), (cut, [cut], setup, cfg._replace(fine=True))):
         numbered = [(r, key, f) for r, f in enumerate(fits)]
-        assert pipeline.fine_retried(best, 0, numbered, key, s, c, "t") == (best, 0, numbered, None, None)
-    best, kept, fits, r, (fine_cfg, program) = pipeline.fine_retried(cut, 0, [(0, key, cut), (1, key, cut)], key, setup, cfg, "t")
-    assert r == 2 and [f[0] for f in fits] == [0, 1, 2] and fine_cfg == cfg._replace(fine=True) and program.cfg == fine_cfg
+        assert pipeline.fine_retried(best, 0, numbered, key, s, c, own, "t") == (best, 0, numbered, None, None)
+    best, kept, fits, r, (fine_cfg, program) = pipeline.fine_retried(cut, 0, [(0, key, cut), (1, key, cut)], key, setup, cfg, own, "t")
+    assert r == 2 and [f[0] for f in fits] == [0, 1, 2] and fine_cfg == cfg._replace(fine=True)
+    assert program is own  # the fit's own program trains it: fine is an argument of its loop, nothing compiles
+    from cpgjax.fit.training import train
+
+    leaves = lambda mp: [np.asarray(x) for x in jax.tree_util.tree_leaves(mp)]  # noqa: E731
+    shared = leaves(train(key, setup.problem, fine_cfg, own)[0])
+    assert all(np.array_equal(a, b) for a, b in zip(shared, leaves(train(key, setup.problem, fine_cfg, train_program(setup.problem, fine_cfg))[0])))
+    assert not all(np.array_equal(a, b) for a, b in zip(shared, leaves(train(key, setup.problem, cfg, own)[0])))
     assert fits[2][1] is not key and fits[2][2].check is not None
     assert kept == (2 if fits[2][2].check.score() > cut.check.score() else 0) and best is fits[kept][2]
 
@@ -375,7 +387,7 @@ def test_the_training_program_is_adam_over_the_same_batches_in_stretches():
     assert len(lr) == 40 and lr[0] == 0.0 and np.isclose(lr.max(), cfg.polish_lr, rtol=0.05)
     with pytest.raises(ValueError, match="centre line"):
         TrainProgram(pr, cfg)(maps, kd, pr.tb._replace(w_in=pr.tb.w_in * 2))
-    with pytest.raises(ValueError, match="steps and the learning rate"):
+    with pytest.raises(ValueError, match="the steps, the learning rate and fine"):
         TrainProgram(pr, cfg)(maps, kd, None, cfg._replace(batch=32))
     # A length the stretch does not divide trains in a stretch of its own, compiled once.
     prog = TrainProgram(pr, cfg)

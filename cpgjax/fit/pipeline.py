@@ -149,11 +149,11 @@ def retried(first: Fitted, key, setup: Setup, cfg: FitConfig, program, name: str
     return best, kept, fits
 
 
-def fine_retried(best: Fitted, kept: int, fits: list, key, setup: Setup, cfg: FitConfig, name: str):
+def fine_retried(best: Fitted, kept: int, fits: list, key, setup: Setup, cfg: FitConfig, program, name: str):
     """D > 2: where every training so far misses its check with its cycle more than ``cfg.cut_retry``
     of the size off the demo's, one more trains fine (``cfg.fine``: f1's first layer at many scales,
     cpgjax.maps.mlp.spread_first_layer; offsets that die out within a few half-widths and radii of
-    curvature of travel, cpgjax.fit.tube.decay_limit), its program compiled only then. What no plain
+    curvature of travel, cpgjax.fit.tube.decay_limit), with the fit's own program. What no plain
     training resolves, a thumb of two strokes 1-2 % of the size apart as the hip-knee-ankle walk's
     spike, it cuts by 8-10 %, and the closed-loop refinement does not mend a cut that deep; the fine
     training reaches the tip. It is not the first training: its stiffer flow can stall beside a tight
@@ -163,7 +163,6 @@ def fine_retried(best: Fitted, kept: int, fits: list, key, setup: Setup, cfg: Fi
             or min(f.check.gap for _, _, f in fits) <= cfg.cut_retry):
         return best, kept, fits, None, None
     fine = cfg._replace(fine=True)
-    program = train_program(setup.problem, fine)
     r = fits[-1][0] + 1
     k = training_key(key, r)
     try:
@@ -186,7 +185,7 @@ def accepted(first: Fitted, key, setup: Setup, cfg: FitConfig, program, name: st
     the training program) the kept fit trained with)."""
     first = checked(first, setup.problem, cfg, jax.random.fold_in(key, 1), ahead)
     best, kept, fits = retried(first, key, setup, cfg, program, name)
-    best, kept, fits, fine_r, fine = fine_retried(best, kept, fits, key, setup, cfg, name)
+    best, kept, fits, fine_r, fine = fine_retried(best, kept, fits, key, setup, cfg, program, name)
     done = {}
     if not best.check.passes():
         # The fine fit is not refined: the refinement's open-loop loss is the plain tube flow's, and

@@ -49,7 +49,7 @@ def train(key, pr: Problem, cfg: FitConfig, program=None):
         forward = mlp.spread_first_layer(forward, jax.random.fold_in(k1, 7), cfg.fine_init)
     maps = {"forward": forward, "backward": mlp.init(k2, d, d, cfg.width)}
     run = train_program(pr, cfg) if program is None else program
-    mp, loss = run(maps, kd)
+    mp, loss = run(maps, kd, cfg=cfg)
     return mp, float(loss)
 
 
@@ -87,7 +87,10 @@ class TrainProgram:
     """The jit-compiled training loop, compiled once for a stretch of ``chunk`` steps and called
     once per stretch: ``program(maps, key[, tables][, cfg])`` -> (maps, mean loss of the last 100
     steps) trains ``cfg.steps`` steps (by default the fit's; the polish passes ``polish_config``:
-    only the steps and the learning rate may differ from the program's own) at ``schedule(cfg)``, drawing each step's batch from ``jax.random.split(key, steps)``.
+    only the steps, the learning rate and ``fine`` may differ from the program's own) at
+    ``schedule(cfg)``, drawing each step's batch from ``jax.random.split(key, steps)``. ``fine`` is an
+    argument of the compiled loop (cpgjax.fit.tube.sample), so the fine retry
+    (cpgjax.fit.pipeline.fine_retried) trains with the fit's own program, compiling nothing.
     ``tables``: the fit's tube tables with their centre line (c, c', c'') moved elsewhere
     (cpgjax.fit.polish.moved): the centre line is an argument of the compiled loop, the rest of
     the tables its constants.
@@ -103,10 +106,10 @@ class TrainProgram:
         self._stretch = jax.jit(self._run_stretch)
         self._others = {}  # step count -> TrainProgram, for lengths the stretch does not divide
 
-    def _run_stretch(self, mp, st, keys, lrs, centre):
+    def _run_stretch(self, mp, st, keys, lrs, centre, fine):
         pr, cfg = self.pr, self.cfg
         tb = pr.tb._replace(**centre)
-        draw = lambda k: sample(k, tb, cfg.batch, cfg, pr.base_radius)  # noqa: E731
+        draw = lambda k: sample(k, tb, cfg.batch, cfg, pr.base_radius, fine)  # noqa: E731
 
         def body(carry, xs):
             mp, st, batch = carry
@@ -126,17 +129,17 @@ class TrainProgram:
         tb = self.pr.tb if tables is None else tables
         if any(getattr(tb, f) is not getattr(self.pr.tb, f) for f in tb._fields if f not in CENTRE):
             raise ValueError("a TrainProgram trains on its own tube: only the centre line (c, dc, ddc) may move")
-        if cfg._replace(steps=self.cfg.steps, lr=self.cfg.lr) != self.cfg:
-            raise ValueError("a TrainProgram trains with its own settings: only the steps and the learning rate may differ")
+        if cfg._replace(steps=self.cfg.steps, lr=self.cfg.lr, fine=self.cfg.fine) != self.cfg:
+            raise ValueError("a TrainProgram trains with its own settings: only the steps, the learning rate and fine may differ")
         if cfg.steps % self.chunk:  # a stretch of its own, compiled once per length
             if cfg.steps not in self._others:
                 self._others[cfg.steps] = TrainProgram(self.pr, self.cfg, cfg.steps)
             return self._others[cfg.steps](mp, key, tables, cfg)
         keys, lrs = jax.random.split(key, cfg.steps), schedule(cfg)
-        centre = {f: getattr(tb, f) for f in CENTRE}
+        centre, fine = {f: getattr(tb, f) for f in CENTRE}, jnp.asarray(bool(cfg.fine))
         st, losses = self.adam.init(mp), []
         for lo in range(0, cfg.steps, self.chunk):
-            mp, st, ls = self._stretch(mp, st, keys[lo:lo + self.chunk], lrs[lo:lo + self.chunk], centre)
+            mp, st, ls = self._stretch(mp, st, keys[lo:lo + self.chunk], lrs[lo:lo + self.chunk], centre, fine)
             losses.append(ls)
         return mp, jnp.mean(jnp.concatenate(losses)[-100:])
 

@@ -161,8 +161,10 @@ def build_tables(band: margins.Band, osc, base_params, cfg: FitConfig) -> Tables
                   f32(decay_times(band.outer, tau, narrowing)))
 
 
-def sample(key, tb: Tables, n: int, cfg: FitConfig, base_radius: float):
-    """One batch (x, forward target, backward target) from the tube flow."""
+def sample(key, tb: Tables, n: int, cfg: FitConfig, base_radius: float, fine=None):
+    """One batch (x, forward target, backward target) from the tube flow. ``fine``: whether D > 2
+    offsets decay within ``decay_limit`` (``cfg.fine`` where None); a traced boolean lets one compiled
+    training loop draw both kinds of batch (cpgjax.fit.training.TrainProgram)."""
     m, d = tb.c.shape
     k_i, k_kind, k_u, k_dir, k_far = jax.random.split(key, 5)
     i = jax.random.randint(k_i, (n,), 0, m)
@@ -192,7 +194,8 @@ def sample(key, tb: Tables, n: int, cfg: FitConfig, base_radius: float):
         r = jnp.where(on_cycle, 0.0, jnp.where(outside, far, r))
         uvec = nu * r[:, None]
         umag = r
-        tau = decay_limit(tb.tau_out[i], width, tb.dc[i], tb.ddc[i], cfg) if cfg.fine else tb.tau_out[i]
+        fine = cfg.fine if fine is None else fine
+        tau = tb.tau_out[i] if fine is False else jnp.where(fine, decay_limit(tb.tau_out[i], width, tb.dc[i], tb.ddc[i], cfg), tb.tau_out[i])
         s = uvec * width[:, None]
     delta = jnp.einsum("ndk,nk->nd", tb.frame[i], s)
     x = tb.c[i] + delta
