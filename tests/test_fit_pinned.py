@@ -41,6 +41,11 @@ one per machine kind and jaxlib version (``numerics()``):
   its decisions (which fit was kept, how many retries and refinement attempts, their step counts).
   Add this kind's set with --write, which keeps the others.
 
+The vendor joined the kind when a 2-core AMD EPYC with AVX-512 (2026-12-25) trained the "refined" and
+"retried" maps 2e-9 off the set an Intel AVX-512 host had made, under the same kind name; the two
+older sets were renamed to their vendors (the AVX-512 set was made on an Intel host, the AVX2 one on an
+AMD host, 2026-12-18) and the AMD AVX-512 set added.
+
 Regenerate (only where a change of the fit's results is intended; then every set, on its machine):
 python -m tests.test_fit_pinned --write
 """
@@ -70,17 +75,21 @@ DRIFT = 1e-4  # where this machine kind has no set: the "open" case's weights an
 
 
 def numerics() -> str:
-    """The kind of machine whose float32 rounding a set of pins holds for: CPU architecture, AVX-512 or not, jaxlib."""
+    """The kind of machine whose float32 rounding a set of pins holds for: CPU architecture, vendor,
+    AVX-512 or not, jaxlib."""
     import jaxlib
 
-    flags = ""
+    lines = []
     try:
         with open("/proc/cpuinfo") as f:
-            flags = next((line for line in f if line.startswith(("flags", "Features"))), "")
+            lines = f.readlines()
     except OSError:
         pass
+    flags = next((line for line in lines if line.startswith(("flags", "Features"))), "")
+    vendor = next((line.split(":", 1)[1].strip() for line in lines if line.startswith("vendor_id")), "")
+    vendor = {"GenuineIntel": "intel", "AuthenticAMD": "amd"}.get(vendor, vendor.lower() or "cpu")
     vec = "avx512" if " avx512f" in flags else ("avx2" if " avx2" in flags else "novec")
-    return f"{platform.machine()}-{vec}-jaxlib{jaxlib.__version__}"
+    return f"{platform.machine()}-{vendor}-{vec}-jaxlib{jaxlib.__version__}"
 
 
 def _cycle_fit(data) -> demonstration.CycleFit:
